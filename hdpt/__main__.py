@@ -1,0 +1,3 @@
+from hdpt.cli import main
+
+main()

@@ -1,0 +1,339 @@
+"""The one place where validated configuration becomes flat SI arrays for the kernel.
+
+Every engineering unit of the YAML boundary (rpm, bar, mph, kW, g/s, %) is converted here, once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+from hdpt.errors import ConfigError
+from hdpt.model.driver import DriverParams
+from hdpt.model.engine import EngineParams
+from hdpt.model.engine_control import ControllerParams
+from hdpt.model.gearbox import CL_COLS, CL_DAMP, CL_MASS, CL_SPRING, GearboxParams
+from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_SPEED_THROTTLE, ScheduleParams
+from hdpt.model.torque_converter import ConverterParams
+from hdpt.model.vehicle import VehicleParams
+from hdpt.sim.kernel import SimParams
+from hdpt.spec import Cycle, Schedule, Vehicle
+
+RPM = math.pi / 30.0  # rad/s per rpm
+BAR = 1e5  # Pa per bar
+MPH = 0.44704  # m/s per mph
+TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
+TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
+ENV_DT_S = 0.1
+
+
+def _a(x) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+
+
+def engine_params(v: Vehicle) -> EngineParams:
+    e = v.engine
+    axis = sorted(set(e.full_load.speed_rpm) | set(e.torque_time_constant.speed_rpm) | (set(e.motoring.speed_rpm) if e.motoring else set()))
+    axis = np.array([n for n in axis if e.full_load.speed_rpm[0] <= n <= e.full_load.speed_rpm[-1]] or axis)
+    full = np.interp(axis, e.full_load.speed_rpm, e.full_load.torque_nm)
+    motor = np.interp(axis, e.motoring.speed_rpm, e.motoring.torque_nm) if e.motoring else np.zeros_like(axis)
+    tau = np.interp(axis, e.torque_time_constant.speed_rpm, e.torque_time_constant.time_constant_s)
+    fm = e.fuel_map
+    n = np.asarray(fm.speed_rpm)
+    tq = np.asarray(fm.torque_nm)
+    if fm.fuel_g_per_s is not None:
+        grid = np.asarray(fm.fuel_g_per_s) / 1000.0
+    else:
+        bsfc = np.asarray(fm.bsfc_g_per_kwh)
+        power_kw = (n[:, None] * RPM) * tq[None, :] / 1000.0
+        grid = bsfc * power_kw / 3600.0 / 1000.0  # g/kWh · kW -> g/h -> kg/s
+        grid[:, 0] = np.asarray(fm.zero_torque_fuel_g_per_s) / 1000.0
+    return EngineParams(
+        spd_axis_radps=_a(axis * RPM),
+        trq_full_nm=_a(full),
+        trq_motor_nm=_a(motor),
+        tau_s=_a(tau),
+        inertia_kgm2=float(e.inertia_kgm2),
+        spd_idle_radps=float(e.idle_speed_rpm * RPM),
+        spd_stall_radps=float(e.stall_speed_rpm * RPM),
+        spd_max_radps=float(e.full_load.speed_rpm[-1] * RPM),
+        fm_spd_radps=_a(n * RPM),
+        fm_trq_nm=_a(tq),
+        fm_fuel_kgps=_a(grid),
+        lhv_jpkg=float(e.fuel_lhv_mj_per_kg * 1e6),
+    )
+
+
+def throttle_n_max_rpm(v: Vehicle) -> float:
+    """n_max of eq 25: the 100 % line covers the peak-torque and the rated-power point."""
+    fl = v.engine.full_load
+    tan_a = math.tan(math.radians(v.engine_controller.alpha_deg)) * v.engine_controller.alpha_scale_nm_per_rpm
+    i_tmax = int(np.argmax(fl.torque_nm))
+    n_tmax, t_max = fl.speed_rpm[i_tmax], fl.torque_nm[i_tmax]
+    n_p = v.engine.rated_speed_rpm
+    t_p = float(np.interp(n_p, fl.speed_rpm, fl.torque_nm))
+    return max(n_tmax + t_max / tan_a, n_p + t_p / tan_a)
+
+
+def controller_params(v: Vehicle) -> ControllerParams:
+    ec = v.engine_controller
+    tan_a = math.tan(math.radians(ec.alpha_deg)) * ec.alpha_scale_nm_per_rpm  # N·m per rpm
+    g = ec.idle_governor
+    return ControllerParams(
+        tan_alpha_nms=float(tan_a / RPM),
+        spd_max_radps=float(throttle_n_max_rpm(v) * RPM),
+        spd_idle_radps=float(v.engine.idle_speed_rpm * RPM),
+        gov_kp_nms=float(g.kp_nm_per_rpm / RPM),
+        gov_ki_nm=float(g.ki_nm_per_rpm_s / RPM),
+        gov_max_nm=float(g.max_torque_nm),
+    )
+
+
+def converter_capacity_nms2(tc) -> np.ndarray:
+    """C(i) in N·m/(rad/s)² from any of the three capacity forms (MODEL.md §4)."""
+    if tc.capacity_form == "reference_torque":
+        w_ref = tc.reference_speed_rpm * RPM
+        return np.asarray(tc.input_torque_at_reference_nm) / w_ref**2
+    if tc.capacity_form == "performance_factor":
+        # T_p = λ ρ g n² D⁵ with n in rpm  ->  C = λ ρ g D⁵ / RPM²
+        return np.asarray(tc.performance_factor) * tc.oil_density_kg_per_m3 * 9.81 * tc.diameter_m**5 / RPM**2
+    kf = np.asarray(tc.k_factor_rpm_per_sqrt_nm)  # n = K √T  ->  T = (n/K)²
+    return 1.0 / (kf * RPM) ** 2
+
+
+def converter_params(v: Vehicle) -> ConverterParams:
+    tc = v.torque_converter
+    ng = len(v.gearbox.gears)
+    mask = np.zeros(ng, dtype=np.int64)
+    lk = tc.lockup
+    if lk is not None:
+        for g in lk.gears:
+            mask[g - 1] = 1
+    return ConverterParams(
+        ratio_axis=_a(tc.speed_ratio),
+        torque_ratio=_a(tc.torque_ratio),
+        capacity_nms2=_a(converter_capacity_nms2(tc)),
+        has_overrun=int(tc.speed_ratio[-1] > 1.0),
+        turbine_inertia_kgm2=float(tc.turbine_inertia_kgm2),
+        lockup_gear_mask=mask,
+        lockup_min_ratio=float(lk.min_speed_ratio if lk else 2.0),
+        lockup_min_spd_radps=float((lk.min_engine_speed_rpm if lk else 1e6) * RPM),
+    )
+
+
+def gearbox_params(v: Vehicle) -> GearboxParams:
+    gb = v.gearbox
+    names = list(gb.clutches)
+    cl = [gb.clutches[n] for n in names]
+    nmax = max(len(c.pressure_profile.time_s) for c in cl)
+    pt = np.zeros((len(cl), nmax))
+    pp = np.zeros((len(cl), nmax))
+    for i, c in enumerate(cl):
+        k = len(c.pressure_profile.time_s)
+        pt[i, :k] = c.pressure_profile.time_s
+        pt[i, k:] = c.pressure_profile.time_s[-1] + 1.0 + np.arange(nmax - k)
+        pp[i, :k] = np.asarray(c.pressure_profile.pressure_bar) * BAR
+        pp[i, k:] = pp[i, k - 1]
+    mask = np.zeros((len(gb.gears), len(cl)), dtype=np.int64)
+    for g, gear in enumerate(gb.gears):
+        for n in gear.clutches:
+            mask[g, names.index(n)] = 1
+    table = np.zeros((len(cl), CL_COLS))
+    for i, c in enumerate(cl):
+        table[i] = (c.piston_area_m2, c.piston_mass_kg, c.piston_damping_n_s_per_m, c.spring_rate_n_per_m,
+                    c.spring_preload_n, c.stroke_m, c.friction_coefficient * c.friction_surfaces * c.mean_radius_m,
+                    c.torque_ratio_to_input)
+    return GearboxParams(
+        ratio=_a([g.ratio for g in gb.gears]),
+        efficiency=_a([g.efficiency for g in gb.gears]),
+        clutch_mask=mask,
+        cl=_a(table),
+        prof_time_s=_a(pt),
+        prof_pressure_pa=_a(pp),
+        prof_len=np.array([len(c.pressure_profile.time_s) for c in cl], dtype=np.int64),
+        apply_delay_s=float(gb.shift.apply_delay_s),
+        lock_slip_radps=float(gb.shift.lock_slip_rpm * RPM),
+        cos_c3=float(gb.shift.cos_c3),
+        cos_c4_per_radps=float(gb.shift.cos_c4_per_rpm / RPM),
+    )
+
+
+def vehicle_params(v: Vehicle) -> VehicleParams:
+    b = v.body
+    return VehicleParams(
+        mass_kg=float(b.mass_kg),
+        crr=float(b.rolling_resistance_coefficient),
+        cda_m2=float(b.drag_area_m2),
+        rho_air=float(b.air_density_kg_per_m3),
+        wheel_radius_m=float(b.wheel_radius_m),
+        wheel_inertia_kgm2=float(b.wheel_inertia_kgm2),
+        brake_max_n=float(b.max_brake_force_n),
+        gravity_mps2=float(b.gravity_mps2),
+        final_ratio=float(v.final_drive.planetary_ratio * v.final_drive.side_ratio),
+        final_eff=float(v.final_drive.efficiency),
+    )
+
+
+def driver_params(v: Vehicle) -> DriverParams:
+    d = v.driver
+    return DriverParams(
+        thr_kp=float(d.throttle.kp_per_mps),
+        thr_ki=float(d.throttle.ki_per_m),
+        brk_kp=float(d.brake.kp_per_mps),
+        brk_ki=float(d.brake.ki_per_m),
+        preview_s=float(d.preview_s),
+        feedforward_s2pm=float(d.feedforward_per_mps2),
+        standstill_brake=float(d.standstill_brake),
+        standstill_spd_mps=float(d.standstill_speed_mps),
+    )
+
+
+def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> ScheduleParams:
+    ng = len(v.gearbox.gears)
+    up = np.zeros(max(ng - 1, 1))
+    down = np.zeros(max(ng - 1, 1))
+    npts = 2
+    lines = []
+    kind = {"fixed": KIND_FIXED, "engine_speed": KIND_ENGINE_SPEED, "speed_throttle": KIND_SPEED_THROTTLE}[sched.kind]
+    fixed = 0
+    signal_engine = 0
+    if sched.kind == "fixed":
+        if sched.fixed.gear > ng:
+            raise ConfigError(file, [("fixed.gear", None, f"gear {sched.fixed.gear} does not exist; vehicle {v.name} has gears 1..{ng}")])
+        fixed = sched.fixed.gear - 1
+    elif sched.kind == "engine_speed":
+        es = sched.engine_speed
+        if len(es.upshift_rpm) != ng - 1:
+            raise ConfigError(file, [("engine_speed.upshift_rpm", None, f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(es.upshift_rpm)}")])
+        up[:] = np.asarray(es.upshift_rpm) * RPM
+        down[:] = np.asarray(es.downshift_rpm) * RPM
+        signal_engine = 1 if es.signal == "engine" else 0
+    else:
+        st = sched.speed_throttle
+        if len(st.lines) != ng - 1:
+            raise ConfigError(file, [("speed_throttle.lines", None, f"needs {ng - 1} gear pairs for the {ng} gears of vehicle {v.name}, got {len(st.lines)}")])
+        lines = st.lines
+        npts = max(len(ln.pedal_pct) for ln in lines)
+    lp = np.zeros((max(ng - 1, 1), npts))
+    lu = np.zeros_like(lp)
+    ld = np.zeros_like(lp)
+    ll = np.full(max(ng - 1, 1), 2, dtype=np.int64)
+    lp[:, 1] = 1.0
+    for k, ln in enumerate(lines):
+        n = len(ln.pedal_pct)
+        lp[k, :n] = np.asarray(ln.pedal_pct) / 100.0
+        lu[k, :n] = np.asarray(ln.upshift_speed_mph) * MPH
+        dn = ln.downshift_speed_mph if ln.downshift_speed_mph is not None else [u - sched.speed_throttle.hysteresis_mph for u in ln.upshift_speed_mph]
+        ld[k, :n] = np.asarray(dn) * MPH
+        ll[k] = n
+    return ScheduleParams(
+        kind=kind,
+        fixed_gear=fixed,
+        signal_engine=signal_engine,
+        up_radps=_a(up),
+        down_radps=_a(down),
+        line_pedal=_a(lp),
+        line_up_mps=_a(lu),
+        line_down_mps=_a(ld),
+        line_len=ll,
+        min_time_in_gear_s=float(sched.min_time_in_gear_s),
+        min_upshift_mps=float(sched.min_upshift_speed_mph * MPH),
+        allow_skips=int(sched.allow_skips),
+        n_gears=ng,
+        spd_idle_radps=float(v.engine.idle_speed_rpm * RPM),
+        spd_max_radps=float(v.engine.full_load.speed_rpm[-1] * RPM),
+    )
+
+
+def trace_envelope(t_s: np.ndarray, v_mps: np.ndarray):
+    """Lower and upper speed bound of the dynamometer tolerance on a uniform grid."""
+    grid = np.arange(t_s[0], t_s[-1] + ENV_DT_S / 2, ENV_DT_S)
+    vg = np.interp(grid, t_s, v_mps)
+    w = int(round(TRACE_TOL_S / ENV_DT_S))
+    lo = minimum_filter1d(vg, size=2 * w + 1, mode="nearest") - TRACE_TOL_MPS
+    hi = maximum_filter1d(vg, size=2 * w + 1, mode="nearest") + TRACE_TOL_MPS
+    if len(grid) < 2:
+        grid, lo, hi = np.r_[grid, grid + ENV_DT_S], np.r_[lo, lo], np.r_[hi, hi]
+    return float(grid[0]), _a(lo), _a(hi)
+
+
+@dataclass(frozen=True)
+class StepLimit:
+    parameter: str
+    max_dt_s: float
+    why: str
+
+
+def step_limits(P: SimParams) -> list[StepLimit]:
+    """Largest stable explicit step of each fast mode (MODEL.md §11)."""
+    out = []
+    gb = P.gb
+    for c in range(gb.cl.shape[0]):
+        m, b, k = gb.cl[c, CL_MASS], gb.cl[c, CL_DAMP], gb.cl[c, CL_SPRING]
+
+        def radius(dt):
+            a = np.array([[1.0, dt], [0.0, 1.0]]) @ np.array([[1.0, 0.0], [-k / m * dt, 1 - b / m * dt]])
+            return max(abs(np.linalg.eigvals(a)))
+
+        lo, hi = 0.0, 1.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+        out.append(StepLimit(f"gearbox.clutches[{c}] piston (mass, damping, spring)", 0.9 * lo,
+                             f"piston mode: m = {m:g} kg, B = {b:g} N·s/m, k = {k:g} N/m"))
+    tau_min = float(np.min(P.eng.tau_s))
+    out.append(StepLimit("engine.torque_time_constant", tau_min, f"smallest torque lag τ = {tau_min:g} s"))
+    c_max = float(np.max(np.abs(P.tc.capacity_nms2)))
+    w_max = P.eng.spd_max_radps
+    lam = 2 * c_max * w_max / P.eng.inertia_kgm2
+    out.append(StepLimit("engine.inertia_kgm2", 1.0 / lam, f"converter load slope 2·C·ω_max / J_e = {lam:.3g} 1/s"))
+    return out
+
+
+@dataclass(frozen=True)
+class Compiled:
+    params: SimParams
+    n_steps: int
+    clutch_names: tuple[str, ...]
+    gear_count: int
+
+
+def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
+                alpha_deg: float | None = None, schedule_file: str = "", vehicle_file: str = "") -> Compiled:
+    if alpha_deg is not None:
+        if not 0 < alpha_deg < 90:
+            raise ConfigError(vehicle_file, [("engine_controller.alpha_deg", None, f"α = {alpha_deg:g}° is outside 0 < α < 90")])
+        ec = vehicle.engine_controller.model_copy(update={"alpha_deg": float(alpha_deg)})
+        vehicle = vehicle.model_copy(update={"engine_controller": ec})
+    t = _a(cycle.time_s)
+    vv = _a(cycle.speed_si())
+    gr = _a(cycle.grade_si())
+    env_t0, env_lo, env_hi = trace_envelope(t, vv)
+    log_every = max(1, int(round(1.0 / (log_rate_hz * dt_s)))) if log_rate_hz > 0 else 1 << 62
+    P = SimParams(
+        eng=engine_params(vehicle),
+        ctl=controller_params(vehicle),
+        tc=converter_params(vehicle),
+        gb=gearbox_params(vehicle),
+        veh=vehicle_params(vehicle),
+        drv=driver_params(vehicle),
+        sch=schedule_params(schedule, vehicle, schedule_file),
+        cyc_t_s=t,
+        cyc_v_mps=vv,
+        cyc_grade=gr,
+        cyc_sin=_a(np.sin(np.arctan(gr))),
+        cyc_cos=_a(np.cos(np.arctan(gr))),
+        env_t0_s=env_t0,
+        env_dt_s=ENV_DT_S,
+        env_lo_mps=env_lo,
+        env_hi_mps=env_hi,
+        dt_s=float(dt_s),
+        t0_s=float(t[0]),
+        log_every=int(log_every),
+        lockup_enabled=int(vehicle.torque_converter.lockup is not None),
+    )
+    n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
+    return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))

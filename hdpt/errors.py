@@ -1,0 +1,54 @@
+"""Exceptions the CLI turns into clear messages and exit codes."""
+
+from __future__ import annotations
+
+
+class HdptError(Exception):
+    """Base class; ``exit_code`` is what the CLI exits with."""
+
+    exit_code = 1
+
+
+class ConfigError(HdptError):
+    """Bad input: names the file, and where known the key path and line."""
+
+    exit_code = 2
+
+    def __init__(self, file: str, problems: list[tuple[str, int | None, str]]):
+        self.file = str(file)
+        self.problems = problems  # (key path, line or None, message)
+        super().__init__(self.format())
+
+    def format(self) -> str:
+        lines = []
+        for path, line, msg in self.problems:
+            where = self.file
+            if line is not None:
+                where += f":{line}"
+            if path:
+                where += f": {path}"
+            lines.append(f"{where}: {msg}")
+        return "\n".join(lines)
+
+
+class UsageError(HdptError):
+    """A bad command-line argument (unknown cycle stem, bad option value)."""
+
+    exit_code = 2
+
+
+class SimulationFault(HdptError):
+    """A numerical fault in the kernel: NaN, engine stall, unstable step."""
+
+    exit_code = 3
+
+    def __init__(self, kind: str, time_s: float, state: dict[str, float], detail: str = ""):
+        self.kind = kind
+        self.time_s = time_s
+        self.state = state
+        state_txt = ", ".join(f"{k}={v:.6g}" for k, v in state.items())
+        msg = f"simulation fault '{kind}' at t = {time_s:.3f} s"
+        if detail:
+            msg += f": {detail}"
+        msg += f" (state: {state_txt})"
+        super().__init__(msg)

@@ -1,0 +1,63 @@
+"""Diesel engine: full-load and motoring curves, torque lag, fuel map (MODEL.md §2)."""
+
+from collections import namedtuple
+
+from numba import njit
+
+from hdpt.model.interp import at, segment_hint
+
+EngineParams = namedtuple(
+    "EngineParams",
+    [
+        "spd_axis_radps",  # common speed axis of the three curves below
+        "trq_full_nm",  # full-load torque on spd_axis
+        "trq_motor_nm",  # motoring (zero-fuel) torque on spd_axis, <= 0
+        "tau_s",  # torque lag time constant on spd_axis (eq 29)
+        "inertia_kgm2",
+        "spd_idle_radps",
+        "spd_stall_radps",
+        "spd_max_radps",  # high idle: full load reaches 0 here
+        "fm_spd_radps",  # fuel-map speed axis
+        "fm_trq_nm",  # fuel-map torque axis, starts at 0
+        "fm_fuel_kgps",  # fuel mass flow grid [speed, torque]
+        "lhv_jpkg",
+    ],
+)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def curves(spd_axis, trq_full, trq_motor, tau, spd_radps, hint):
+    """Full-load torque, motoring torque and lag time constant at one speed, and the table index.
+
+    The arrays are EngineParams' spd_axis_radps, trq_full_nm, trq_motor_nm and tau_s. ``hint``
+    is the index found at the previous step (speeds change slowly, so the search is O(1)).
+    """
+    i, f = segment_hint(spd_axis, spd_radps, hint)
+    return at(trq_full, i, f), at(trq_motor, i, f), at(tau, i, f), i
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def fuel_rate(ax_n, ax_t, g, spd_radps, trq_nm, trq_motor_nm, hint_n, hint_t):
+    """Fuel flow in kg/s, whether the point lies outside the map's grid, and the two table indices.
+
+    The arrays are EngineParams' fm_spd_radps, fm_trq_nm and fm_fuel_kgps. Between the motoring torque and 0 N·m the flow falls linearly from the zero-torque value to 0
+    (as VECTO interpolates between motoring and map points).
+    """
+    nn = ax_n.shape[0]
+    nt = ax_t.shape[0]
+    outside = spd_radps < ax_n[0] or spd_radps > ax_n[nn - 1] or trq_nm > ax_t[nt - 1]
+    i, fi = segment_hint(ax_n, spd_radps, hint_n)
+    if trq_nm <= 0.0:
+        q0 = g[i, 0] + fi * (g[i + 1, 0] - g[i, 0])
+        if trq_motor_nm >= 0.0:
+            return q0, outside, i, hint_t
+        w = (trq_nm - trq_motor_nm) / (-trq_motor_nm)
+        if w < 0.0:
+            w = 0.0
+        return q0 * w, outside, i, hint_t
+    j, fj = segment_hint(ax_t, trq_nm, hint_t)
+    q00 = g[i, j]
+    q01 = g[i, j + 1]
+    q10 = g[i + 1, j]
+    q11 = g[i + 1, j + 1]
+    return (1 - fi) * ((1 - fj) * q00 + fj * q01) + fi * ((1 - fj) * q10 + fj * q11), outside, i, j

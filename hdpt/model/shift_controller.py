@@ -1,0 +1,95 @@
+"""Shift controller: fixed gear, engine-speed schedule (Table 2), speed–throttle lines (§8).
+
+Scalars come in ``ScheduleParams``; its tables are passed as plain arrays (``tables`` below:
+up_radps, down_radps, line_pedal, line_up_mps, line_down_mps, line_len).
+"""
+
+from collections import namedtuple
+
+from numba import njit
+
+KIND_FIXED = 0
+KIND_ENGINE_SPEED = 1
+KIND_SPEED_THROTTLE = 2
+
+ScheduleParams = namedtuple(
+    "ScheduleParams",
+    [
+        "kind",
+        "fixed_gear",  # 0-based
+        "signal_engine",  # engine_speed kind: 1 = engine speed, 0 = turbine speed
+        "up_radps",  # engine_speed: per gear pair k (k -> k+1)
+        "down_radps",  # engine_speed: per gear pair k (k+1 -> k)
+        "line_pedal",  # speed_throttle: [pair, k] pedal fraction axis, padded
+        "line_up_mps",  # [pair, k] upshift speed
+        "line_down_mps",  # [pair, k] downshift speed
+        "line_len",
+        "min_time_in_gear_s",
+        "min_upshift_mps",
+        "allow_skips",
+        "n_gears",
+        "spd_idle_radps",  # never upshift into a gear whose input speed is below idle
+        "spd_max_radps",  # never downshift into a gear whose input speed is above high idle
+    ],
+)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def line_speed(pedal_axis, speeds, row, n, pedal):
+    """Vehicle speed of a shift line (row of a padded table) at a pedal position, clamped."""
+    if pedal <= pedal_axis[row, 0]:
+        return speeds[row, 0]
+    if pedal >= pedal_axis[row, n - 1]:
+        return speeds[row, n - 1]
+    i = 0
+    while pedal_axis[row, i + 1] <= pedal:
+        i += 1
+    f = (pedal - pedal_axis[row, i]) / (pedal_axis[row, i + 1] - pedal_axis[row, i])
+    return speeds[row, i] + f * (speeds[row, i + 1] - speeds[row, i])
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, spd_signal_radps, spd_in_next_radps):
+    if g >= p.n_gears - 1 or spd_mps < p.min_upshift_mps or spd_in_next_radps < p.spd_idle_radps:
+        return False
+    if p.kind == KIND_ENGINE_SPEED:
+        return spd_signal_radps > up[g]
+    return spd_mps > line_speed(l_pedal, l_up, g, l_len[g], pedal)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, spd_signal_radps, spd_in_prev_radps):
+    if g <= 0 or spd_in_prev_radps > p.spd_max_radps:
+        return False
+    if p.kind == KIND_ENGINE_SPEED:
+        return spd_signal_radps < down[g - 1]
+    return spd_mps < line_speed(l_pedal, l_down, g - 1, l_len[g - 1], pedal)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def target_gear(p, up, down, l_pedal, l_up, l_down, l_len, gear, spd_mps, pedal, spd_turbine_radps,
+                spd_engine_radps, time_in_gear_s, spd_out_radps, ratios):
+    """The gear to shift to (0-based), or ``gear`` to stay. ``spd_out_radps`` is the gearbox output speed."""
+    if p.kind == KIND_FIXED:
+        return p.fixed_gear
+    if time_in_gear_s < p.min_time_in_gear_s:
+        return gear
+    sig = spd_engine_radps if p.signal_engine == 1 else spd_turbine_radps
+    step = 0
+    if gear + 1 < p.n_gears and _wants_up(p, up, l_pedal, l_up, l_len, gear, spd_mps, pedal, sig, spd_out_radps * ratios[gear + 1]):
+        step = 1
+    elif gear > 0 and _wants_down(p, down, l_pedal, l_down, l_len, gear, spd_mps, pedal, sig, spd_out_radps * ratios[gear - 1]):
+        step = -1
+    g = gear + step
+    if p.allow_skips == 1 and step != 0:
+        # keep stepping while the gear reached would itself shift on, at the speed it will have
+        while 0 <= g + step < p.n_gears:
+            sig_g = sig * ratios[g] / ratios[gear]
+            nxt_in = spd_out_radps * ratios[g + step]
+            if step > 0 and _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, sig_g, nxt_in):
+                g += 1
+            elif step < 0 and _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, sig_g, nxt_in):
+                g -= 1
+            else:
+                break
+    return g

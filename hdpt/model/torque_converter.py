@@ -1,0 +1,44 @@
+"""Hydrodynamic torque converter (MODEL.md §4, eq 2–6) and optional lock-up clutch."""
+
+from collections import namedtuple
+
+from numba import njit
+
+from hdpt.model.interp import at, segment, segment_hint
+
+ConverterParams = namedtuple(
+    "ConverterParams",
+    [
+        "ratio_axis",  # speed ratio i = ω_t/ω_p, from 0
+        "torque_ratio",  # K(i)
+        "capacity_nms2",  # C(i) in N·m/(rad/s)², negative for over-run rows
+        "has_overrun",  # 1 when the table has rows above i = 1
+        "turbine_inertia_kgm2",  # J_1, turbine + gearbox input axis
+        "lockup_gear_mask",  # 1 for gears with lock-up allowed (index = gear - 1)
+        "lockup_min_ratio",
+        "lockup_min_spd_radps",
+    ],
+)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def torques(ratio_axis, torque_ratio, capacity, has_overrun, spd_pump_radps, spd_turbine_radps, hint):
+    """Pump torque T_p (load on the engine), turbine torque T_t, the speed ratio and the table index.
+
+    The arrays are ConverterParams' ratio_axis, torque_ratio and capacity_nms2.
+
+    Over-run without table rows above i = 1 uses a mirrored converter (documented extension):
+    the turbine drives the pump with torque ratio 1 and capacity C(1/i) on the turbine speed,
+    T_p = T_t = −C(1/i)·ω_t², which is continuous at i = 1 when C(1) = 0 and always dissipates.
+    """
+    w_p = spd_pump_radps if spd_pump_radps > 1e-3 else 1e-3
+    ratio = spd_turbine_radps / w_p
+    if ratio < 0.0:
+        ratio = 0.0
+    if ratio > 1.0 and has_overrun == 0:
+        i, f = segment(ratio_axis, 1.0 / ratio)
+        trq = -at(capacity, i, f) * spd_turbine_radps * spd_turbine_radps
+        return trq, trq, ratio, hint
+    i, f = segment_hint(ratio_axis, ratio, hint)
+    trq_pump = at(capacity, i, f) * w_p * w_p
+    return trq_pump, at(torque_ratio, i, f) * trq_pump, ratio, i

@@ -1,0 +1,76 @@
+"""Configuration files: load YAML, validate with pydantic, report errors with file, key and line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from hdpt.errors import ConfigError
+from hdpt.spec.cycle import Cycle
+from hdpt.spec.schedule import Schedule
+from hdpt.spec.vehicle import Vehicle
+from hdpt.spec.yaml_io import LoadedYaml, load_yaml
+
+__all__ = ["Cycle", "Schedule", "Vehicle", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "KINDS"]
+
+KINDS: dict[str, type[BaseModel]] = {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule}
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _message(err: dict) -> str:
+    kind = err.get("type", "")
+    if kind == "extra_forbidden":
+        return "unknown key (not part of the schema; check the spelling)"
+    if kind == "missing":
+        return "missing required key"
+    msg = err.get("msg", "invalid value")
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+    if "input" in err and kind not in ("model_type",) and not isinstance(err["input"], (dict, list)):
+        msg += f" (got {err['input']!r})"
+    return msg
+
+
+def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str, int | None, str]]:
+    problems = []
+    for err in exc.errors():
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        problems.append((_format_loc(loc), doc.line_of(loc), _message(err)))
+    return problems
+
+
+def validate_doc(model: type[M], doc: LoadedYaml) -> M:
+    try:
+        return model.model_validate(doc.data, context={"base_dir": doc.path.parent})
+    except ValidationError as exc:
+        raise ConfigError(str(doc.path), validation_problems(exc, doc)) from None
+
+
+def load_spec(model: type[M], path: str | Path) -> M:
+    return validate_doc(model, load_yaml(path))
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    return load_spec(Vehicle, path)
+
+
+def load_cycle(path: str | Path) -> Cycle:
+    return load_spec(Cycle, path)
+
+
+def load_schedule(path: str | Path) -> Schedule:
+    return load_spec(Schedule, path)

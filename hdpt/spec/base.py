@@ -1,0 +1,83 @@
+"""Shared pieces of the configuration models: the strict base class and table helpers."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, ValidationInfo, model_validator
+
+SCHEMA_VERSION = 1
+
+
+class Spec(BaseModel):
+    """Strict base: unknown keys are errors, values are immutable once validated."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def strictly_increasing(values: list[float], what: str) -> None:
+    for a, b in zip(values, values[1:]):
+        if not b > a:
+            raise ValueError(f"{what} must be strictly increasing, but {b:g} follows {a:g}")
+
+
+def same_length(named: dict[str, list | None]) -> None:
+    lens = {k: len(v) for k, v in named.items() if v is not None}
+    if len(set(lens.values())) > 1:
+        raise ValueError("columns must have the same length, got " + ", ".join(f"{k}: {n}" for k, n in lens.items()))
+
+
+def read_csv_columns(path: Path) -> dict[str, list[float]]:
+    """Numeric CSV with a header row -> {column: values}. Errors name the file and line."""
+    if not path.exists():
+        raise ValueError(f"CSV file {path} does not exist")
+    cols: dict[str, list[float]] = {}
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise ValueError(f"CSV file {path} is empty") from None
+        for h in header:
+            cols[h] = []
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise ValueError(f"{path}:{lineno}: expected {len(header)} values, found {len(row)}")
+            for h, cell in zip(header, row):
+                try:
+                    cols[h].append(float(cell) if cell.strip() else float("nan"))
+                except ValueError:
+                    raise ValueError(f"{path}:{lineno}: column {h!r}: {cell!r} is not a number") from None
+    return cols
+
+
+class CsvBacked(Spec):
+    """A table whose columns are given inline, or read from ``csv:`` (a file next to the YAML).
+
+    The CSV's header names must be the column keys of the table; other CSV columns are ignored.
+    """
+
+    @model_validator(mode="before")
+    @classmethod
+    def _load_csv(cls, data: Any, info: ValidationInfo) -> Any:
+        if not isinstance(data, dict) or "csv" not in data:
+            return data
+        base = Path((info.context or {}).get("base_dir", "."))
+        rel = data["csv"]
+        if not isinstance(rel, str):
+            raise ValueError("csv must be a file name")
+        cols = read_csv_columns(base / rel)
+        out = dict(data)
+        for name, field in cls.model_fields.items():
+            if name in ("csv", "source") or name in out:
+                continue
+            if name in cols:
+                vals = cols[name]
+                if any(v != v for v in vals):
+                    raise ValueError(f"{rel}: column {name!r} has empty cells")
+                out[name] = vals
+        return out

@@ -1,0 +1,59 @@
+"""The drive-cycle file: target speed over time, optional grade."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from hdpt.spec.base import CsvBacked, same_length
+
+
+class Cycle(CsvBacked):
+    """A drive cycle. Give the speed in exactly one unit and the grade in at most one."""
+
+    schema_version: Literal[1] = Field(..., description="File format version")
+    name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="Short name used in output file names")
+    description: str = Field("", description="What this cycle is")
+    source: str = Field("", description="Where the trace comes from")
+    licence: str = Field("", description="Licence or legal status of the trace")
+    csv: str | None = Field(None, description="CSV next to the YAML holding the columns below")
+    time_s: list[float] = Field(..., min_length=2, description="Time, s, strictly increasing")
+    speed_mps: list[float] | None = Field(None, description="Target speed, m/s")
+    speed_kmh: list[float] | None = Field(None, description="Target speed, km/h")
+    speed_mph: list[float] | None = Field(None, description="Target speed, mph (1 mph = 0.44704 m/s)")
+    grade_frac: list[float] | None = Field(None, description="Road grade, rise/run")
+    grade_pct: list[float] | None = Field(None, description="Road grade, percent")
+
+    @model_validator(mode="after")
+    def _check(self):
+        speeds = [k for k in ("speed_mps", "speed_kmh", "speed_mph") if getattr(self, k) is not None]
+        if len(speeds) != 1:
+            raise ValueError("give the target speed in exactly one of speed_mps, speed_kmh, speed_mph")
+        if self.grade_frac is not None and self.grade_pct is not None:
+            raise ValueError("give the grade in at most one of grade_frac, grade_pct")
+        same_length({k: getattr(self, k) for k in ("time_s", "speed_mps", "speed_kmh", "speed_mph", "grade_frac", "grade_pct")})
+        t = self.time_s
+        for i, (a, b) in enumerate(zip(t, t[1:])):
+            if not b > a:
+                raise ValueError(f"time runs backwards or stands still at row {i + 1}: {b:g} s follows {a:g} s")
+        if min(getattr(self, speeds[0])) < 0:
+            raise ValueError(f"{speeds[0]} must be >= 0 (the cycles drive forwards)")
+        g = self.grade_frac if self.grade_frac is not None else [x / 100 for x in (self.grade_pct or [])]
+        if g and max(abs(x) for x in g) > 0.3:
+            raise ValueError("grade above 30 % is outside this model's range")
+        return self
+
+    def speed_si(self) -> list[float]:
+        if self.speed_mps is not None:
+            return list(self.speed_mps)
+        if self.speed_kmh is not None:
+            return [v / 3.6 for v in self.speed_kmh]
+        return [v * 0.44704 for v in self.speed_mph]
+
+    def grade_si(self) -> list[float]:
+        if self.grade_frac is not None:
+            return list(self.grade_frac)
+        if self.grade_pct is not None:
+            return [g / 100 for g in self.grade_pct]
+        return [0.0] * len(self.time_s)
