@@ -80,8 +80,13 @@ LogSink = Callable[[np.ndarray], None]
 Progress = Callable[[float, float], None]
 
 
-def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None) -> SimResult:
-    """Run the whole cycle. Log rows go to ``sink`` per segment, else are kept in memory."""
+def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None,
+             on_start: Callable[[np.ndarray, Callable[[], int]], None] | None = None) -> SimResult:
+    """Run the whole cycle. Log rows go to ``sink`` per segment, else are kept in memory.
+
+    ``on_start(events, count)`` receives the kernel's event buffer and a function returning how
+    many events it holds, so a sink can stream the events of each segment with its rows.
+    """
     check_step(c)
     P = c.params
     x, s, acc = initial_state(c)
@@ -90,6 +95,8 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
     ncols = K.L_CL0 + K.L_PER_CL * len(c.clutch_names)
     kept: list[np.ndarray] = []
     scratch = np.zeros((2, len(c.clutch_names)))
+    if on_start is not None:
+        on_start(ev, lambda: int(s[K.S_NEV]))
     total = c.n_steps * P.dt_s
     for k0 in range(0, c.n_steps, SEGMENT_STEPS):
         k1 = min(k0 + SEGMENT_STEPS, c.n_steps)

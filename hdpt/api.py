@@ -1,0 +1,215 @@
+"""The Python API behind the command line; tests call it directly.
+
+    from hdpt.api import load_inputs, run
+    inputs = load_inputs("vehicles/hd16t.yaml", cycle="us06")
+    out = run(inputs, alpha_deg=65, out_dir="runs/")
+    out.summary["fuel_kg"], out.mcap_path
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from hdpt import __version__
+from hdpt.compile import compile_run
+from hdpt.errors import SimulationFault, UsageError
+from hdpt.io import atomic
+from hdpt.io.mcap_log import FATAL, INFO, WARNING, RunLog, flatten
+from hdpt.sim import kernel as K
+from hdpt.sim.run import SimResult, simulate
+from hdpt.spec import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
+from hdpt.summary import summarize
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    vehicle: Vehicle
+    cycle: Cycle
+    schedule: Schedule
+    vehicle_path: Path
+    cycle_path: Path
+    schedule_path: Path
+
+
+def resolve_file(ref: str | Path, kind: str, near: Path) -> Path:
+    """A path, or the stem of a shipped file: ``us06`` -> ``<project>/cycles/us06.yaml``."""
+    p = Path(ref)
+    if p.suffix in (".yaml", ".yml") or len(p.parts) > 1:
+        return p
+    folder = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles"}[kind]
+    candidates = [near.parent.parent / folder / f"{ref}.yaml", Path.cwd() / folder / f"{ref}.yaml"]
+    for c in candidates:
+        if c.exists():
+            return c
+    known = sorted({q.stem for c in candidates if c.parent.is_dir() for q in c.parent.glob("*.yaml")})
+    raise UsageError(f"unknown {kind} {ref!r}: not a path and no {folder}/{ref}.yaml" + (f" (shipped: {', '.join(known)})" if known else ""))
+
+
+def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: str | Path | None = None) -> RunInputs:
+    vpath = Path(vehicle)
+    veh = load_vehicle(vpath)
+    cpath = resolve_file(cycle or veh.default_cycle, "cycle", vpath)
+    spath = resolve_file(schedule or veh.default_schedule, "schedule", vpath)
+    return RunInputs(veh, load_cycle(cpath), load_schedule(spath), vpath, cpath, spath)
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+EVENT_TEXT = {
+    K.EV_SHIFT_START: (INFO, "gearbox", lambda a, b: f"shift {int(a)}→{int(b)} started"),
+    K.EV_SHIFT_END: (INFO, "gearbox", lambda a, b: f"shift to {int(a)} complete after {b:.3f} s"),
+    K.EV_LOCKUP_ON: (INFO, "converter", lambda a, b: f"lock-up engaged in gear {int(a)}"),
+    K.EV_LOCKUP_OFF: (INFO, "converter", lambda a, b: f"lock-up released in gear {int(a)}"),
+    K.EV_BREAKAWAY: (WARNING, "gearbox", lambda a, b: f"gear {int(a)} slips: {b:.0f} N·m exceeds the clutch capacity"),
+    K.EV_MAP_OUT: (WARNING, "engine", lambda a, b: f"operating point outside the fuel map ({a * 30 / np.pi:.0f} rpm, {b:.0f} N·m), clamped"),
+}
+
+
+def describe_events(ev: np.ndarray) -> list[tuple[float, int, str, str]]:
+    out = []
+    for t, code, a, b in ev:
+        level, name, text = EVENT_TEXT[int(code)]
+        out.append((float(t), level, text(a, b), name))
+    return out
+
+
+@dataclass
+class RunOutput:
+    summary: dict
+    result: SimResult
+    mcap_path: Path | None
+    summary_path: Path | None
+    timings_s: dict
+
+
+def output_stem(inputs: RunInputs) -> str:
+    return f"{inputs.vehicle.name}-{inputs.cycle.name}-{inputs.schedule.name}"
+
+
+def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
+        out_dir: str | Path | None = None, write_log: bool = True, name: str | None = None,
+        progress: Callable[[float, float], None] | None = None) -> RunOutput:
+    """Simulate one vehicle × cycle × schedule. With ``out_dir``, write the summary JSON and (unless
+    ``write_log`` is False) the MCAP log there, each complete or not at all."""
+    veh = inputs.vehicle
+    alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
+    if dt_s <= 0 or dt_s > 0.1:
+        raise UsageError(f"time step {dt_s * 1e3:g} ms is outside (0, 100] ms")
+    if log_rate_hz < 0:
+        raise UsageError("log rate must be >= 0 Hz")
+    t0 = time.perf_counter()
+    compiled = compile_run(veh, inputs.cycle, inputs.schedule, dt_s=dt_s, log_rate_hz=log_rate_hz if write_log else 0.0,
+                           alpha_deg=alpha, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path))
+    timings = {"compile_s": time.perf_counter() - t0}
+    stem = name or output_stem(inputs)
+    mcap_final = summary_final = None
+    log = None
+    tmp_paths: list[Path] = []
+    stream = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        atomic.check_writable(out)
+        summary_final = out / f"{stem}.summary.json"
+        if write_log:
+            mcap_final = out / f"{stem}.mcap"
+    try:
+        sink = None
+        written_events = [0]
+        if mcap_final is not None:
+            tmp = atomic.temp_path(mcap_final)
+            tmp_paths.append(tmp)
+            stream = tmp.open("wb")
+            start_ns = time.time_ns()
+            log = RunLog(stream, start_ns=start_ns, clutches=compiled.clutch_names,
+                         config=_config_docs(inputs, alpha), run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
+            log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {dt_s * 1e3:g} ms")
+            ev_holder: dict = {}
+
+            def sink(rows: np.ndarray) -> None:
+                # events are read from the kernel's buffer after each segment
+                ev = ev_holder.get("ev")
+                new = []
+                if ev is not None:
+                    n = ev_holder["n"]()
+                    new = describe_events(ev[written_events[0]:n])
+                    written_events[0] = n
+                log.write_rows(rows, new)
+
+            def attach(ev, count):
+                ev_holder["ev"] = ev
+                ev_holder["n"] = count
+        else:
+            attach = None
+        t1 = time.perf_counter()
+        try:
+            res = simulate(compiled, sink=sink, progress=progress, on_start=attach)
+        except SimulationFault as fault:
+            if log is not None:
+                log.event(fault.time_s, FATAL, str(fault), "hdpt")
+                log.finish({"fault": str(fault)})
+                stream.close()
+                stream = None
+                fault_path = mcap_final.with_name(f"{stem}.fault.mcap")
+                atomic.commit(tmp_paths.pop(), fault_path)
+                fault.log_path = fault_path
+            raise
+        timings["simulate_and_log_s"] = time.perf_counter() - t1
+        summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha,
+                            density_kg_per_l=veh.engine.fuel_density_kg_per_l)
+        summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path),
+                             "schedule": str(inputs.schedule_path)}
+        if log is not None:
+            log.event(compiled.params.t0_s + res.duration_s, INFO,
+                      f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
+            log.finish(flatten({k: v for k, v in summary.items() if k != "inputs"}))
+            stream.close()
+            stream = None
+        if summary_final is not None:
+            tmp = atomic.temp_path(summary_final)
+            tmp_paths.append(tmp)
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+            atomic.commit(tmp, summary_final)
+            tmp_paths.remove(tmp)
+        if mcap_final is not None:
+            atomic.commit(tmp_paths[0], mcap_final)
+            tmp_paths.clear()
+        timings["total_s"] = time.perf_counter() - t0
+        return RunOutput(summary, res, mcap_final, summary_final, timings)
+    finally:
+        if stream is not None:
+            stream.close()
+        atomic.discard(*tmp_paths)
+
+
+def _config_docs(inputs: RunInputs, alpha: float) -> dict[str, dict]:
+    veh = inputs.vehicle.model_dump(mode="json")
+    veh["engine_controller"]["alpha_deg"] = alpha
+    return {"vehicle": veh, "cycle": inputs.cycle.model_dump(mode="json"), "schedule": inputs.schedule.model_dump(mode="json")}
+
+
+def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float) -> dict[str, str]:
+    return {
+        "hdpt_version": __version__,
+        "vehicle": inputs.vehicle.name,
+        "vehicle_file": str(inputs.vehicle_path),
+        "vehicle_sha256": file_sha256(inputs.vehicle_path),
+        "cycle": inputs.cycle.name,
+        "cycle_file": str(inputs.cycle_path),
+        "schedule": inputs.schedule.name,
+        "schedule_file": str(inputs.schedule_path),
+        "schedule_kind": inputs.schedule.kind,
+        "alpha_deg": f"{alpha:g}",
+        "alpha_scale_nm_per_rpm": f"{inputs.vehicle.engine_controller.alpha_scale_nm_per_rpm:g}",
+        "dt_s": f"{dt_s:g}",
+        "log_rate_hz": f"{log_rate_hz:g}",
+        "units": "SI; field names carry the unit (_mps, _radps, _nm, _w, _kgps, _pa, _m, _n, _frac)",
+    }

@@ -1,0 +1,1 @@
+"""The only modules that write files: the summary JSON and the MCAP log."""

@@ -1,0 +1,150 @@
+"""Compiled encoding of log rows into MCAP Message records with JSON payloads.
+
+Formatting 4 million floats in Python costs more than the whole simulation, so each row's
+messages are written here, in numba, straight into a byte buffer: the record header of the MCAP
+spec (opcode 0x05, length, channel id, sequence, log time, publish time) followed by the JSON
+text. Numbers are written with 7 significant digits, integers as integers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+KIND_NUMBER = 0
+KIND_INTEGER = 1
+HEADER_BYTES = 31  # 1 opcode + 8 length + 2 channel + 4 sequence + 8 log time + 8 publish time
+
+
+@njit(cache=True)
+def _put_u64(buf, pos, v):
+    for i in range(8):
+        buf[pos + i] = (v >> (8 * i)) & 0xFF
+
+
+@njit(cache=True)
+def _put_int(buf, pos, v):
+    if v < 0:
+        buf[pos] = 45  # '-'
+        pos += 1
+        v = -v
+    if v == 0:
+        buf[pos] = 48
+        return pos + 1
+    n = 0
+    tmp = v
+    while tmp > 0:
+        tmp //= 10
+        n += 1
+    for i in range(n - 1, -1, -1):
+        buf[pos + i] = 48 + v % 10
+        v //= 10
+    return pos + n
+
+
+@njit(cache=True)
+def put_number(buf, pos, x):
+    """Write a finite float as a JSON number with 7 significant digits; returns the new position."""
+    if abs(x) < 1e-300:  # zero, and subnormals far below any physical value here
+        buf[pos] = 48
+        return pos + 1
+    if x < 0.0:
+        buf[pos] = 45
+        pos += 1
+        x = -x
+    e = int(np.floor(np.log10(x)))
+    m = int(np.round(x / 10.0 ** (e - 6)))
+    if m >= 10_000_000:
+        m //= 10
+        e += 1
+    elif m < 1_000_000:
+        m *= 10
+        e -= 1
+    nd = 7  # significant digits left after stripping trailing zeros
+    while nd > 1 and m % 10 == 0:
+        m //= 10
+        nd -= 1
+    if -5 <= e < 15:
+        if e < 0:
+            buf[pos] = 48
+            buf[pos + 1] = 46
+            pos += 2
+            for _ in range(-e - 1):
+                buf[pos] = 48
+                pos += 1
+            return _put_digits(buf, pos, m, nd)
+        if nd <= e + 1:
+            pos = _put_digits(buf, pos, m, nd)
+            for _ in range(e + 1 - nd):
+                buf[pos] = 48
+                pos += 1
+            return pos
+        p10 = 10 ** (nd - e - 1)
+        pos = _put_digits(buf, pos, m // p10, e + 1)
+        buf[pos] = 46
+        return _put_digits(buf, pos + 1, m % p10, nd - e - 1)
+    p10 = 10 ** (nd - 1)
+    pos = _put_digits(buf, pos, m // p10, 1)
+    if nd > 1:
+        buf[pos] = 46
+        pos = _put_digits(buf, pos + 1, m % p10, nd - 1)
+    buf[pos] = 101  # 'e'
+    return _put_int(buf, pos + 1, e)
+
+
+@njit(cache=True)
+def _put_digits(buf, pos, v, n):
+    """Write v as exactly n digits (leading zeros kept)."""
+    for i in range(n - 1, -1, -1):
+        buf[pos + i] = 48 + v % 10
+        v //= 10
+    return pos + n
+
+
+@njit(cache=True)
+def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns):
+    """Encode every row as one Message record per channel.
+
+    Channel k's JSON is lit[k0] num lit[k0+1] num ... lit[k1] with slots k0..k1-1 = ch_first[k]..
+    ch_first[k+1]-1 (slot j takes rows[:, cols[j]] formatted by kinds[j], after literal j+k).
+    Returns (bytes written, count of non-finite values met); on a non-finite value the caller
+    must not write the buffer.
+    """
+    pos = 0
+    nch = channel_ids.shape[0]
+    bad = 0
+    for r in range(rows.shape[0]):
+        ns = start_ns + np.int64(np.round(rows[r, time_col] * 1e9))
+        for k in range(nch):
+            start = pos
+            rec_off[r * nch + k] = start
+            rec_ns[r] = ns
+            buf[pos] = 0x05
+            cid = channel_ids[k]
+            buf[pos + 9] = cid & 0xFF
+            buf[pos + 10] = (cid >> 8) & 0xFF
+            seq = seq0 + r
+            for i in range(4):
+                buf[pos + 11 + i] = (seq >> (8 * i)) & 0xFF
+            _put_u64(buf, pos + 15, ns)
+            _put_u64(buf, pos + 23, ns)
+            pos += HEADER_BYTES
+            for j in range(ch_first[k], ch_first[k + 1]):
+                li = j + k
+                for b in range(lit_off[li], lit_off[li + 1]):
+                    buf[pos] = lit[b]
+                    pos += 1
+                v = rows[r, cols[j]]
+                if not np.isfinite(v):
+                    bad += 1
+                    v = 0.0
+                if kinds[j] == KIND_INTEGER:
+                    pos = _put_int(buf, pos, np.int64(np.round(v)))
+                else:
+                    pos = put_number(buf, pos, v)
+            li = ch_first[k + 1] + k
+            for b in range(lit_off[li], lit_off[li + 1]):
+                buf[pos] = lit[b]
+                pos += 1
+            _put_u64(buf, start + 1, pos - start - 9)
+    return pos, bad

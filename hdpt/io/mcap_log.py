@@ -1,0 +1,306 @@
+"""The MCAP run log, written the way Foxglove reads best.
+
+One JSON channel per subsystem with a JSON Schema in Foxglove's subset (objects, numbers,
+integers; no unions, ``$ref`` or nulls), log times in nanoseconds since the Unix epoch (the run's
+wall-clock start plus simulated time), zstd chunks with summary and indexes (the ``mcap`` writer's
+defaults), shift and fault events on ``/events`` as ``foxglove.Log``, and the resolved
+configuration attached and summarised in metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import BinaryIO
+
+import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+from hdpt import __version__
+from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, encode_rows
+from hdpt.sim import kernel as K
+
+class _BlockMessageIndex(MessageIndex):
+    """A MessageIndex whose entries arrive as numpy blocks and are written in one piece."""
+
+    def __init__(self, channel_id: int):
+        super().__init__(channel_id=channel_id, records=[])
+        self.blocks: list[np.ndarray] = []
+
+    def write(self, stream):
+        entries = np.concatenate(self.blocks) if self.blocks else np.zeros((0, 2), np.uint64)
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(entries.shape[0] * 16)
+        stream.write(entries.astype("<u8").tobytes())
+        stream.finish_record()
+
+
+class FastWriter(Writer):
+    """``mcap.writer.Writer`` with a bulk path for pre-encoded Message records.
+
+    ``add_message`` builds a record object per message through several Python layers (about 7 µs
+    each), and a 50 Hz log of FTP-75 has 560,000 messages. ``add_records`` appends a block of
+    Message records encoded by ``hdpt.io.encode`` to the writer's current chunk and updates its
+    message indexes and statistics, so chunking, compression, CRCs, indexes and the summary stay
+    the library's own (mcap 1.x). Without those internals it falls back to ``add_message``.
+    """
+
+    def _internals(self):
+        return getattr(self, "_Writer__chunk_builder", None), getattr(self, "_Writer__statistics", None)
+
+    def add_records(self, block: bytes, offsets: np.ndarray, times_ns: np.ndarray, channel_ids: np.ndarray) -> None:
+        """block: concatenated records; offsets/times/channel ids: one entry per message, in order."""
+        if len(offsets) == 0:
+            return
+        cb, stats = self._internals()
+        if cb is None or stats is None or not hasattr(self, "_Writer__maybe_finalize_chunk"):
+            ends = np.append(offsets[1:], len(block))
+            for off, end, t, cid in zip(offsets.tolist(), ends.tolist(), times_ns.tolist(), channel_ids.tolist()):
+                seq = int.from_bytes(block[off + 11:off + 15], "little")
+                self.add_message(cid, log_time=t, data=block[off + 31:end], publish_time=t, sequence=seq)
+            return
+        buf = cb.record_writer._buffer
+        base = buf.tell()
+        buf.write(block)
+        t0, t1 = int(times_ns.min()), int(times_ns.max())
+        n = len(offsets)
+        if stats.message_count == 0 or t0 < stats.message_start_time:
+            stats.message_start_time = t0
+        stats.message_end_time = max(stats.message_end_time, t1)
+        stats.message_count += n
+        if cb.num_messages == 0 or t0 < cb.message_start_time:
+            cb.message_start_time = t0
+        cb.message_end_time = max(cb.message_end_time, t1)
+        cb.num_messages += n
+        for cid in np.unique(channel_ids).tolist():
+            sel = channel_ids == cid
+            stats.channel_message_counts[cid] += int(sel.sum())
+            idx = cb.message_indices.get(cid)
+            if idx is None:
+                idx = cb.message_indices[cid] = _BlockMessageIndex(cid)
+            idx.blocks.append(np.stack([times_ns[sel].astype(np.uint64), (offsets[sel] + base).astype(np.uint64)], axis=1))
+        self._Writer__maybe_finalize_chunk()
+
+
+# channel -> [(field name in the message, log column name, json type, description)]
+_N, _I = "number", "integer"
+CHANNELS: dict[str, list[tuple[str, str, str, str]]] = {
+    "/driver": [
+        ("spd_target_mps", "spd_target_mps", _N, "Cycle target speed, m/s"),
+        ("pedal_throttle_frac", "pedal_throttle_frac", _N, "Accelerator pedal, 0–1"),
+        ("pedal_brake_frac", "pedal_brake_frac", _N, "Brake pedal, 0–1"),
+        ("spd_error_mps", "spd_error_mps", _N, "Target minus actual speed, m/s"),
+    ],
+    "/engine": [
+        ("spd_engine_radps", "spd_engine_radps", _N, "Crankshaft speed, rad/s"),
+        ("trq_engine_nm", "trq_engine_nm", _N, "Actual brake torque (after the lag), N·m"),
+        ("trq_command_nm", "trq_command_nm", _N, "Torque command of the throttle table and idle governor, N·m"),
+        ("trq_full_load_nm", "trq_full_load_nm", _N, "Full-load torque at the current speed, N·m"),
+        ("pwr_engine_w", "pwr_engine_w", _N, "Brake power, W"),
+        ("fuel_cut", "fuel_cut", _I, "1 while fuel is cut (overrun)"),
+    ],
+    "/converter": [
+        ("speed_ratio", "speed_ratio", _N, "Turbine over pump speed"),
+        ("trq_pump_nm", "trq_pump_nm", _N, "Pump torque (load on the engine), N·m"),
+        ("trq_turbine_nm", "trq_turbine_nm", _N, "Turbine torque into the gearbox, N·m"),
+        ("spd_turbine_radps", "spd_turbine_radps", _N, "Turbine (gearbox input) speed, rad/s"),
+        ("pwr_loss_w", "pwr_converter_loss_w", _N, "Hydrodynamic loss, W"),
+        ("lockup", "lockup", _I, "1 while the lock-up clutch is engaged"),
+    ],
+    "/gearbox": [
+        ("gear", "gear", _I, "Engaged gear (the from-gear during a shift)"),
+        ("gear_target", "gear_target", _I, "Target gear"),
+        ("shift_phase", "shift_phase", _I, "0 in gear, 1 releasing, 2 filling / slipping"),
+        ("trq_in_nm", "trq_gearbox_in_nm", _N, "Torque carried by the clutches, referred to the input, N·m"),
+        ("spd_slip_radps", "spd_slip_radps", _N, "On-coming clutch slip referred to the input, rad/s"),
+        ("trq_out_nm", "trq_gearbox_out_nm", _N, "Gearbox output torque, N·m"),
+    ],
+    "/vehicle": [
+        ("spd_vehicle_mps", "spd_vehicle_mps", _N, "Vehicle speed, m/s"),
+        ("acc_vehicle_mps2", "acc_vehicle_mps2", _N, "Acceleration, m/s²"),
+        ("dist_m", "dist_m", _N, "Distance driven, m"),
+        ("grade_frac", "grade_frac", _N, "Road grade, rise/run"),
+        ("frc_tractive_n", "frc_tractive_n", _N, "Tractive force at the wheels, N"),
+        ("frc_brake_n", "frc_brake_n", _N, "Service brake force demanded, N"),
+        ("frc_rolling_n", "frc_rolling_n", _N, "Rolling resistance magnitude, N"),
+        ("frc_aero_n", "frc_aero_n", _N, "Aerodynamic drag, N"),
+        ("frc_grade_n", "frc_grade_n", _N, "Grade force, N"),
+    ],
+    "/fuel": [
+        ("fuel_rate_kgps", "fuel_rate_kgps", _N, "Fuel mass flow, kg/s"),
+        ("fuel_kg", "fuel_kg", _N, "Fuel used so far, kg"),
+        ("map_outside", "fuel_map_outside", _I, "1 while the operating point is outside the fuel map's grid"),
+    ],
+}
+CLUTCH_FIELDS = [
+    ("pressure_pa", _N, "Control pressure, Pa"),
+    ("piston_pos_m", _N, "Piston travel from the released stop, m"),
+    ("trq_capacity_in_nm", _N, "Friction capacity referred to the input, N·m"),
+]
+
+LOG_SCHEMA = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+            "description": "Timestamp of log message",
+        },
+        "level": {
+            "title": "foxglove.LogLevel",
+            "description": "Log level",
+            "oneOf": [
+                {"title": "UNKNOWN", "const": 0}, {"title": "DEBUG", "const": 1}, {"title": "INFO", "const": 2},
+                {"title": "WARNING", "const": 3}, {"title": "ERROR", "const": 4}, {"title": "FATAL", "const": 5},
+            ],
+        },
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+}
+INFO, WARNING, FATAL = 2, 3, 5
+
+
+def channel_schema(topic: str, clutches: tuple[str, ...]) -> dict:
+    props = {"t_s": {"type": "number", "description": "Simulated time since the cycle start, s"}}
+    for name, _, typ, desc in CHANNELS[topic]:
+        props[name] = {"type": typ, "description": desc}
+    if topic == "/gearbox":
+        props["clutches"] = {
+            "type": "object",
+            "description": "Per-clutch piston and friction state",
+            "properties": {
+                c: {"type": "object", "properties": {f: {"type": t, "description": d} for f, t, d in CLUTCH_FIELDS}}
+                for c in clutches
+            },
+        }
+    return {"title": f"hdpt{topic.replace('/', '.')}", "type": "object", "properties": props}
+
+
+def _layout(clutches: tuple[str, ...]):
+    """Literal JSON pieces and number slots of every channel, as flat arrays for ``encode_rows``."""
+    lits: list[bytes] = []
+    cols: list[int] = []
+    kinds: list[int] = []
+    first = [0]
+    for topic in CHANNELS:
+        pieces = ['{"t_s":']
+        cols.append(K.L_T)
+        kinds.append(KIND_NUMBER)
+        for name, col, typ, _ in CHANNELS[topic]:
+            pieces.append(f',"{name}":')
+            cols.append(K.L[col])
+            kinds.append(KIND_INTEGER if typ == _I else KIND_NUMBER)
+        tail = "}"
+        if topic == "/gearbox":
+            for ci, c in enumerate(clutches):
+                for j, (f, _, _) in enumerate(CLUTCH_FIELDS):
+                    opener = (',"clutches":{' if ci == 0 else "},") + f'"{c}":{{' if j == 0 else ","
+                    pieces.append(f'{opener}"{f}":')
+                    cols.append(K.L_CL0 + K.L_PER_CL * ci + j)
+                    kinds.append(KIND_NUMBER)
+            tail = "}}}" if clutches else "}"
+        pieces.append(tail)
+        lits.extend(p.encode() for p in pieces)
+        first.append(len(cols))
+    lit_off = np.cumsum([0] + [len(b) for b in lits]).astype(np.int64)
+    return (np.array(first, np.int64), np.array(cols, np.int64), np.array(kinds, np.int64),
+            np.frombuffer(b"".join(lits), np.uint8).copy(), lit_off)
+
+
+class RunLog:
+    """Streams one run into an MCAP file. Use ``write_rows`` per kernel segment, then ``finish``."""
+
+    def __init__(self, stream: BinaryIO, *, start_ns: int, clutches: tuple[str, ...], config: dict[str, dict],
+                 run_metadata: dict[str, str]):
+        self.stream = stream
+        self.start_ns = int(start_ns)
+        self.clutches = clutches
+        self.w = FastWriter(stream, compression=CompressionType.ZSTD)
+        self.w.start(profile="", library=f"hdpt {__version__}")
+        ids = []
+        for topic in CHANNELS:
+            sid = self.w.register_schema(
+                name=f"hdpt{topic.replace('/', '.')}", encoding="jsonschema",
+                data=json.dumps(channel_schema(topic, clutches)).encode(),
+            )
+            ids.append(self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid))
+        self.channel_ids = np.array(ids, np.int64)
+        self.layout = _layout(clutches)
+        self.max_row_bytes = int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 24 * len(self.layout[1]))
+        sid = self.w.register_schema(name="foxglove.Log", encoding="jsonschema", data=json.dumps(LOG_SCHEMA).encode())
+        self.events_channel = self.w.register_channel(topic="/events", message_encoding="json", schema_id=sid)
+        self.w.add_metadata("run_config", run_metadata)
+        for name, doc in config.items():
+            self.w.add_attachment(create_time=self.start_ns, log_time=self.start_ns, name=f"{name}.json",
+                                  media_type="application/json", data=json.dumps(doc, indent=1, allow_nan=False).encode())
+        self.seq = 0
+        self.last_ns = self.start_ns
+
+    def _ns(self, t_s: float) -> int:
+        return self.start_ns + int(round(t_s * 1e9))
+
+    def event(self, t_s: float, level: int, message: str, name: str = "hdpt") -> None:
+        ns = max(self._ns(t_s), self.last_ns)
+        msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level,
+               "message": message, "name": name, "file": "", "line": 0}
+        self.w.add_message(self.events_channel, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
+        self.last_ns = ns
+
+    def write_rows(self, rows: np.ndarray, events: list[tuple[float, int, str, str]] = ()) -> None:
+        """Write log rows (time order) and the events that fall among them, interleaved by time."""
+        evs = sorted(events, key=lambda e: e[0])
+        ev_ns = np.array([self._ns(e[0]) for e in evs], np.int64)
+        row_ns = self.start_ns + np.round(rows[:, K.L_T] * 1e9).astype(np.int64)
+        # rows before each event go first, then the event (events at a row's time precede it)
+        cuts = np.searchsorted(row_ns, ev_ns, side="left")
+        lo = 0
+        for i, cut in enumerate(cuts.tolist()):
+            self._write_block(rows[lo:cut])
+            lo = max(lo, cut)
+            self.event(*evs[i])
+        self._write_block(rows[lo:])
+
+    def _write_block(self, rows: np.ndarray, batch: int = 400) -> None:
+        first, cols, kinds, lit, lit_off = self.layout
+        nch = len(self.channel_ids)
+        for b0 in range(0, rows.shape[0], batch):
+            sub = np.ascontiguousarray(rows[b0:b0 + batch])
+            n = sub.shape[0]
+            buf = np.empty(self.max_row_bytes * n, np.uint8)
+            rec_off = np.empty(n * nch, np.int64)
+            rec_ns = np.empty(n, np.int64)
+            used, bad = encode_rows(sub, K.L_T, self.start_ns, self.seq, self.channel_ids, first, cols, kinds, lit,
+                                    lit_off, buf, rec_off, rec_ns)
+            if bad:
+                raise ValueError(f"{bad} non-finite values in log rows near t = {sub[0, K.L_T]:.3f} s")
+            self.w.add_records(buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n))
+            self.seq += n
+            self.last_ns = max(self.last_ns, int(rec_ns[-1]))
+
+    def finish(self, summary_metadata: dict[str, str] | None = None) -> None:
+        if summary_metadata:
+            self.w.add_metadata("run_summary", summary_metadata)
+        self.w.finish()
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, str]:
+    """Nested dict -> flat {"a.b": "value"} of strings (MCAP metadata values are strings)."""
+    out: dict[str, str] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, float):
+            out[key] = f"{v:.10g}"
+        else:
+            out[key] = str(v)
+    return out

@@ -1,0 +1,124 @@
+"""Per-run results of MODEL.md §10: fuel, distance, tracking, shifts and the energy audit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hdpt import __version__
+from hdpt.sim import kernel as K
+from hdpt.sim.run import SimResult
+
+MILE_KM = 1.609344
+US_GALLON_L = 3.785411784
+
+
+def _kinetic(res: SimResult, x: np.ndarray) -> dict[str, float]:
+    P = res.compiled.params
+    v = x[K.X_V]
+    r = P.veh.wheel_radius_m
+    return {
+        "vehicle": 0.5 * P.veh.mass_kg * v * v,
+        "wheels": 0.5 * P.veh.wheel_inertia_kgm2 * (v / r) ** 2,
+        "turbine": 0.5 * P.tc.turbine_inertia_kgm2 * x[K.X_WT] ** 2,
+        "engine": 0.5 * P.eng.inertia_kgm2 * x[K.X_WE] ** 2,
+    }
+
+
+def energy_audit(res: SimResult) -> dict[str, float]:
+    a = res.acc
+    P = res.compiled.params
+    k0, k1 = _kinetic(res, res.x0), _kinetic(res, res.x)
+    d = {k: k1[k] - k0[k] for k in k0}
+    e = {
+        "fuel_energy_j": a[K.A_FUEL_KG] * P.eng.lhv_jpkg,
+        "engine_work_positive_j": a[K.A_E_ENG_POS],
+        "engine_work_negative_j": a[K.A_E_ENG_NEG],
+        "converter_loss_j": a[K.A_E_CONV],
+        "gear_and_final_drive_loss_j": a[K.A_E_GEAR],
+        "clutch_slip_loss_j": a[K.A_E_CLUTCH],
+        "brake_j": a[K.A_E_BRAKE],
+        "rolling_resistance_j": a[K.A_E_ROLL],
+        "aero_drag_j": a[K.A_E_AERO],
+        "grade_j": a[K.A_E_GRADE],
+        "kinetic_vehicle_change_j": d["vehicle"],
+        "rotational_change_j": d["wheels"] + d["turbine"] + d["engine"],
+    }
+    sinks = sum(v for k, v in e.items() if k not in ("fuel_energy_j", "engine_work_positive_j", "engine_work_negative_j"))
+    residual = e["engine_work_positive_j"] + e["engine_work_negative_j"] - sinks
+    e["residual_j"] = residual
+    e["residual_frac"] = residual / e["engine_work_positive_j"] if e["engine_work_positive_j"] > 0 else 0.0
+    return {k: float(v) for k, v in e.items()}
+
+
+def target_distance_m(res: SimResult) -> float:
+    P = res.compiled.params
+    t_end = P.t0_s + res.duration_s
+    t, v = P.cyc_t_s, P.cyc_v_mps
+    tt = np.concatenate([t[t < t_end], [t_end]])
+    vv = np.interp(tt, t, v)
+    return float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
+
+
+def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, density_kg_per_l: float) -> dict:
+    a = res.acc
+    P = res.compiled.params
+    fuel_kg = float(a[K.A_FUEL_KG])
+    fuel_l = fuel_kg / density_kg_per_l
+    dist_km = float(res.x[K.X_DIST]) / 1000.0
+    e_pos = float(a[K.A_E_ENG_POS])
+    n = max(a[K.A_N], 1.0)
+    gears = {str(g + 1): float(round(a[K.A_TGEAR0 + g], 6)) for g in range(res.compiled.gear_count)}
+    return {
+        "hdpt_version": __version__,
+        "vehicle": vehicle.name,
+        "cycle": cycle.name,
+        "schedule": schedule.name,
+        "alpha_deg": float(alpha_deg),
+        "alpha_scale_nm_per_rpm": float(vehicle.engine_controller.alpha_scale_nm_per_rpm),
+        "dt_s": float(P.dt_s),
+        "duration_s": float(res.duration_s),
+        "fuel_kg": fuel_kg,
+        "fuel_l": fuel_l,
+        "fuel_l_per_100km": fuel_l / dist_km * 100.0 if dist_km > 0 else math.inf if fuel_l > 0 else 0.0,
+        "mpg_us": (dist_km / MILE_KM) / (fuel_l / US_GALLON_L) if fuel_l > 0 else 0.0,
+        "avg_bsfc_g_per_kwh": fuel_kg * 1000.0 / (e_pos / 3.6e6) if e_pos > 0 else 0.0,
+        "distance_km": dist_km,
+        "target_distance_km": target_distance_m(res) / 1000.0,
+        "shift_count": int(a[K.A_SHIFTS]),
+        "time_in_gear_s": gears,
+        "speed_error_rms_mps": float(math.sqrt(a[K.A_ERR_SQ] / n)),
+        "speed_error_max_mps": float(a[K.A_ERR_MAX]),
+        "trace_violation_s": float(a[K.A_VIOL_S]),
+        "fuel_map_outside_s": float(a[K.A_OUT_S]),
+        "fuel_map_worst_point": {
+            "speed_rpm": float(a[K.A_OUT_W] * 30 / math.pi),
+            "torque_nm": float(a[K.A_OUT_T]),
+        },
+        "events_dropped": int(res.events_dropped),
+        "energy_audit": energy_audit(res),
+    }
+
+
+def format_table(s: dict) -> str:
+    """The summary as an aligned text table for the terminal."""
+    e = s["energy_audit"]
+    rows = [
+        ("vehicle / cycle / schedule", f"{s['vehicle']} / {s['cycle']} / {s['schedule']}"),
+        ("throttle slope α", f"{s['alpha_deg']:g}° (scale {s['alpha_scale_nm_per_rpm']:g} N·m/rpm)"),
+        ("step / duration", f"{s['dt_s'] * 1e3:g} ms / {s['duration_s']:.1f} s"),
+        ("fuel", f"{s['fuel_kg']:.4f} kg = {s['fuel_l']:.3f} L"),
+        ("fuel economy", f"{s['fuel_l_per_100km']:.2f} L/100 km = {s['mpg_us']:.2f} mpg (US)"),
+        ("average BSFC", f"{s['avg_bsfc_g_per_kwh']:.1f} g/kWh"),
+        ("distance (target)", f"{s['distance_km']:.3f} km ({s['target_distance_km']:.3f} km)"),
+        ("shifts", str(s["shift_count"])),
+        ("time in gear", ", ".join(f"{g}: {t:.0f} s" for g, t in s["time_in_gear_s"].items())),
+        ("speed error rms / max", f"{s['speed_error_rms_mps']:.3f} / {s['speed_error_max_mps']:.3f} m/s"),
+        ("outside ±2 mph / ±1 s", f"{s['trace_violation_s']:.1f} s"),
+        ("outside fuel map", f"{s['fuel_map_outside_s']:.1f} s"),
+        ("engine work + / −", f"{e['engine_work_positive_j'] / 3.6e6:.3f} / {e['engine_work_negative_j'] / 3.6e6:.3f} kWh"),
+        ("energy residual", f"{e['residual_j']:.3g} J ({e['residual_frac'] * 100:.2e} % of positive engine work)"),
+    ]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k.ljust(w)}  {v}" for k, v in rows)
