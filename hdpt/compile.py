@@ -28,6 +28,8 @@ MPH = 0.44704  # m/s per mph
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
 TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
 ENV_DT_S = 0.1
+FUEL_MAP_TOL_RPM = 10.0  # operation this close outside the fuel map's grid is not reported as outside
+FUEL_MAP_TOL_TRQ_FRAC = 0.01  # ... nor this fraction of the map's torque range above it
 
 
 def _a(x) -> np.ndarray:
@@ -64,6 +66,8 @@ def engine_params(v: Vehicle) -> EngineParams:
         fm_trq_nm=_a(tq),
         fm_fuel_kgps=_a(grid),
         lhv_jpkg=float(e.fuel_lhv_mj_per_kg * 1e6),
+        fm_tol_spd_radps=float(FUEL_MAP_TOL_RPM * RPM),
+        fm_tol_trq_nm=float(FUEL_MAP_TOL_TRQ_FRAC * tq[-1]),
     )
 
 

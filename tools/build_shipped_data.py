@@ -285,7 +285,7 @@ def build_hd16t():
         "engine_controller": {
             "alpha_deg": 40.0,
             "alpha_scale_nm_per_rpm": 1.0,
-            "idle_governor": {"kp_nm_per_rpm": 4.0, "ki_nm_per_rpm_s": 8.0, "max_torque_nm": 400.0},
+            "idle_governor": {"kp_nm_per_rpm": 10.0, "ki_nm_per_rpm_s": 30.0, "max_torque_nm": 400.0},
         },
         "torque_converter": converter_doc(
             tc_path,
@@ -358,7 +358,11 @@ def build_bus():
             "torque_time_constant": {**TAU, "speed_rpm": Flow([600.0, 1400.0, 1600.0, 1800.0, 2600.0])},
             "fuel_map": fuel_map_doc(*e["map"], source="see engine.source"),
         },
-        "engine_controller": {"alpha_deg": 40.0, "alpha_scale_nm_per_rpm": 1.0},
+        "engine_controller": {
+            "alpha_deg": 40.0,
+            "alpha_scale_nm_per_rpm": 1.0,
+            "idle_governor": {"kp_nm_per_rpm": 10.0, "ki_nm_per_rpm_s": 30.0, "max_torque_nm": 300.0},
+        },
         "torque_converter": converter_doc(
             REF / "torque_converter_vecto_AT_TC_demo_bus_current.csv", 1.0,
             f"VECTO AT-TC demo vehicle TorqueConverter.vtcc (current version), unscaled, with its drag points; {vecto}.", 0.5,

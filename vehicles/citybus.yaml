@@ -63,6 +63,10 @@ engine:
 engine_controller:
   alpha_deg: 40.0
   alpha_scale_nm_per_rpm: 1.0
+  idle_governor:
+    kp_nm_per_rpm: 10.0
+    ki_nm_per_rpm_s: 30.0
+    max_torque_nm: 300.0
 torque_converter:
   source: VECTO AT-TC demo vehicle TorqueConverter.vtcc (current version), unscaled, with its drag points; derived
     from VECTO generic vehicle data, (c) European Commission, EUPL.

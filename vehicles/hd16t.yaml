@@ -79,8 +79,8 @@ engine_controller:
   alpha_deg: 40.0
   alpha_scale_nm_per_rpm: 1.0
   idle_governor:
-    kp_nm_per_rpm: 4.0
-    ki_nm_per_rpm_s: 8.0
+    kp_nm_per_rpm: 10.0
+    ki_nm_per_rpm_s: 30.0
     max_torque_nm: 400.0
 torque_converter:
   source: VECTO generic serial torque converter of the Class 9 rigid truck with AT (TorqueConverter_Serial_TqMax1200.vtcc,

@@ -21,6 +21,8 @@ EngineParams = namedtuple(
         "fm_trq_nm",  # fuel-map torque axis, starts at 0
         "fm_fuel_kgps",  # fuel mass flow grid [speed, torque]
         "lhv_jpkg",
+        "fm_tol_spd_radps",  # a point counts as outside the map only beyond these margins
+        "fm_tol_trq_nm",
     ],
 )
 
@@ -37,15 +39,17 @@ def curves(spd_axis, trq_full, trq_motor, tau, spd_radps, hint):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def fuel_rate(ax_n, ax_t, g, spd_radps, trq_nm, trq_motor_nm, hint_n, hint_t):
+def fuel_rate(ax_n, ax_t, g, tol_n, tol_t, spd_radps, trq_nm, trq_motor_nm, hint_n, hint_t):
     """Fuel flow in kg/s, whether the point lies outside the map's grid, and the two table indices.
 
-    The arrays are EngineParams' fm_spd_radps, fm_trq_nm and fm_fuel_kgps. Between the motoring torque and 0 N·m the flow falls linearly from the zero-torque value to 0
+    The arrays are EngineParams' fm_spd_radps, fm_trq_nm and fm_fuel_kgps; ``tol_n`` and ``tol_t``
+    are the margins beyond the grid that still count as inside (clamping there is negligible,
+    e.g. an idle governor dipping a few rpm below the map's idle row). Between the motoring torque and 0 N·m the flow falls linearly from the zero-torque value to 0
     (as VECTO interpolates between motoring and map points).
     """
     nn = ax_n.shape[0]
     nt = ax_t.shape[0]
-    outside = spd_radps < ax_n[0] or spd_radps > ax_n[nn - 1] or trq_nm > ax_t[nt - 1]
+    outside = spd_radps < ax_n[0] - tol_n or spd_radps > ax_n[nn - 1] + tol_n or trq_nm > ax_t[nt - 1] + tol_t
     i, fi = segment_hint(ax_n, spd_radps, hint_n)
     if trq_nm <= 0.0:
         q0 = g[i, 0] + fi * (g[i + 1, 0] - g[i, 0])

@@ -26,7 +26,11 @@ def throttle_torque(p, pedal, spd_radps):
 
 @njit(cache=True, _nrt=False, inline="always")
 def torque_command(p, pedal, spd_radps, trq_full_nm, trq_motor_nm, gov_int_nm, dt_s):
-    """Clipped torque command T_c (eq 28) with the idle governor; returns (T_c, new integrator)."""
+    """Clipped torque command T_c (eq 28) with the idle governor.
+
+    Returns (T_c, governor torque, new integrator). The governor torque is returned separately
+    because it acts without the boost lag of eq 29 (see hdpt.sim.kernel, phase 2).
+    """
     trq = throttle_torque(p, pedal, spd_radps)
     if trq > trq_full_nm:
         trq = trq_full_nm
@@ -41,8 +45,10 @@ def torque_command(p, pedal, spd_radps, trq_full_nm, trq_motor_nm, gov_int_nm, d
     trq_gov = p.gov_kp_nms * err + gov_int_nm
     if trq_gov > p.gov_max_nm:
         trq_gov = p.gov_max_nm
+    if trq_gov > trq_full_nm:
+        trq_gov = trq_full_nm
+    if trq_gov < 0.0:
+        trq_gov = 0.0
     if trq_gov > trq:
         trq = trq_gov
-        if trq > trq_full_nm:
-            trq = trq_full_nm
-    return trq, gov_int_nm
+    return trq, trq_gov, gov_int_nm

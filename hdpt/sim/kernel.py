@@ -196,13 +196,17 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, scratch):
 
         # ---------------------------------------------------------------- 2. engine control
         t_full, t_mot, tau, s[S_H_ENG] = curves(e_axis, e_full, e_motor, e_tau, w_e, s[S_H_ENG])
-        t_cmd, x[X_IGOV] = torque_command(ctl, thr, w_e, t_full, t_mot, x[X_IGOV], dt)
+        t_cmd, t_gov, x[X_IGOV] = torque_command(ctl, thr, w_e, t_full, t_mot, x[X_IGOV], dt)
+        # eq 29's lag models boost build-up; the idle governor's small torque needs no boost, so it
+        # acts at once [extension, MODEL.md §2]: the actual torque never falls below it
         t_e = x[X_TE]
+        if t_e < t_gov:
+            t_e = t_gov
         fuel_cut = t_cmd <= t_mot and w_e > eng.spd_idle_radps
         mdot = 0.0
         outside = False
         if not fuel_cut:
-            mdot, outside, s[S_H_FMN], s[S_H_FMT] = fuel_rate(fm_spd, fm_trq, fm_q, w_e, t_e, t_mot, s[S_H_FMN], s[S_H_FMT])
+            mdot, outside, s[S_H_FMN], s[S_H_FMT] = fuel_rate(fm_spd, fm_trq, fm_q, eng.fm_tol_spd_radps, eng.fm_tol_trq_nm, w_e, t_e, t_mot, s[S_H_FMN], s[S_H_FMT])
 
         # ---------------------------------------------------------------- 3. converter
         locked_up = s[S_LOCKUP] == 1

@@ -129,8 +129,8 @@ class Engine(Spec):
 class IdleGovernor(Spec):
     """PI on (idle − speed) that adds torque so small α cannot stall the engine (MODEL.md §2)."""
 
-    kp_nm_per_rpm: float = Field(4.0, ge=0, description="Proportional gain, N·m per rpm below idle")
-    ki_nm_per_rpm_s: float = Field(8.0, ge=0, description="Integral gain, N·m per (rpm·s)")
+    kp_nm_per_rpm: float = Field(10.0, ge=0, description="Proportional gain, N·m per rpm below idle")
+    ki_nm_per_rpm_s: float = Field(30.0, ge=0, description="Integral gain, N·m per (rpm·s)")
     max_torque_nm: float = Field(400.0, gt=0, description="Largest torque the governor may add, N·m")
 
 
