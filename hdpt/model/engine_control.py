@@ -49,6 +49,6 @@ def torque_command(p, pedal, spd_radps, trq_full_nm, trq_motor_nm, gov_int_nm, d
         trq_gov = trq_full_nm
     if trq_gov < 0.0:
         trq_gov = 0.0
-    if trq_gov > trq:
+    if trq_gov > 0.0 and trq_gov > trq:  # the governor only ever adds torque below idle
         trq = trq_gov
     return trq, trq_gov, gov_int_nm

@@ -200,7 +200,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, scratch):
         # eq 29's lag models boost build-up; the idle governor's small torque needs no boost, so it
         # acts at once [extension, MODEL.md §2]: the actual torque never falls below it
         t_e = x[X_TE]
-        if t_e < t_gov:
+        if t_gov > 0.0 and t_e < t_gov:
             t_e = t_gov
         fuel_cut = t_cmd <= t_mot and w_e > eng.spd_idle_radps
         mdot = 0.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import TypeVar
 
@@ -45,11 +46,19 @@ def _message(err: dict) -> str:
     return msg
 
 
+_AT_KEY = re.compile(r"^\[([A-Za-z0-9_.]+)\] ")
+
+
 def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str, int | None, str]]:
     problems = []
     for err in exc.errors():
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
-        problems.append((_format_loc(loc), doc.line_of(loc), _message(err)))
+        msg = _message(err)
+        m = _AT_KEY.match(msg)
+        if m:  # a validator named the key (see hdpt.spec.base.at_key)
+            loc += tuple(int(x) if x.isdigit() else x for x in m.group(1).split("."))
+            msg = msg[m.end():]
+        problems.append((_format_loc(loc), doc.line_of(loc), msg))
     return problems
 
 

@@ -17,10 +17,19 @@ class Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
+def at_key(path: str, msg: str) -> ValueError:
+    """An error located at a key below the model being validated, e.g. ``at_key("time_s.3", ...)``.
+
+    The loader turns the ``[path]`` prefix into a longer key path, so the message names the key
+    and its line rather than the line of the enclosing mapping.
+    """
+    return ValueError(f"[{path}] {msg}")
+
+
 def strictly_increasing(values: list[float], what: str) -> None:
-    for a, b in zip(values, values[1:]):
+    for i, (a, b) in enumerate(zip(values, values[1:]), start=1):
         if not b > a:
-            raise ValueError(f"{what} must be strictly increasing, but {b:g} follows {a:g}")
+            raise at_key(f"{what}.{i}", f"{what} must be strictly increasing, but {b:g} follows {a:g}")
 
 
 def same_length(named: dict[str, list | None]) -> None:

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hdpt.spec.base import CsvBacked, same_length
+from hdpt.spec.base import CsvBacked, at_key, same_length
 
 
 class Cycle(CsvBacked):
@@ -36,9 +36,10 @@ class Cycle(CsvBacked):
         t = self.time_s
         for i, (a, b) in enumerate(zip(t, t[1:])):
             if not b > a:
-                raise ValueError(f"time runs backwards or stands still at row {i + 1}: {b:g} s follows {a:g} s")
-        if min(getattr(self, speeds[0])) < 0:
-            raise ValueError(f"{speeds[0]} must be >= 0 (the cycles drive forwards)")
+                raise at_key(f"time_s.{i + 1}", f"time runs backwards or stands still at row {i + 1}: {b:g} s follows {a:g} s")
+        sp = getattr(self, speeds[0])
+        if min(sp) < 0:
+            raise at_key(f"{speeds[0]}.{sp.index(min(sp))}", f"{speeds[0]} must be >= 0 (the cycles drive forwards)")
         g = self.grade_frac if self.grade_frac is not None else [x / 100 for x in (self.grade_pct or [])]
         if g and max(abs(x) for x in g) > 0.3:
             raise ValueError("grade above 30 % is outside this model's range")

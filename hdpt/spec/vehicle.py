@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hdpt.spec.base import SCHEMA_VERSION, CsvBacked, Spec, same_length, strictly_increasing
+from hdpt.spec.base import SCHEMA_VERSION, CsvBacked, Spec, at_key, same_length, strictly_increasing
 
 # ----------------------------------------------------------------------------- engine
 
@@ -69,7 +69,7 @@ class FuelMap(Spec):
         strictly_increasing(self.speed_rpm, "speed_rpm")
         strictly_increasing(self.torque_nm, "torque_nm")
         if self.torque_nm[0] != 0.0:
-            raise ValueError("torque_nm must start at 0 (the map must cover zero torque: idle and friction fuel)")
+            raise at_key("torque_nm.0", "torque_nm must start at 0 (the map must cover zero torque: idle and friction fuel)")
         if (self.fuel_g_per_s is None) == (self.bsfc_g_per_kwh is None):
             raise ValueError("give exactly one of fuel_g_per_s or bsfc_g_per_kwh")
         grid = self.fuel_g_per_s if self.fuel_g_per_s is not None else self.bsfc_g_per_kwh
@@ -78,10 +78,10 @@ class FuelMap(Spec):
             raise ValueError(f"{name} has {len(grid)} rows, expected one per speed ({len(self.speed_rpm)})")
         for i, row in enumerate(grid):
             if len(row) != len(self.torque_nm):
-                raise ValueError(f"{name} row {i} has {len(row)} values, expected one per torque ({len(self.torque_nm)})")
+                raise at_key(f"{name}.{i}", f"{name} row {i} has {len(row)} values, expected one per torque ({len(self.torque_nm)})")
             vals = row if name == "fuel_g_per_s" else row[1:]
             if any((not math.isfinite(v)) or v < 0 for v in vals):
-                raise ValueError(f"{name} row {i} has a negative or non-finite value")
+                raise at_key(f"{name}.{i}", f"{name} row {i} has a negative or non-finite value")
         if self.bsfc_g_per_kwh is not None:
             z = self.zero_torque_fuel_g_per_s
             if z is None or len(z) != len(self.speed_rpm):
@@ -111,7 +111,7 @@ class Engine(Spec):
     def _check(self):
         fl = self.full_load
         if fl.torque_nm[-1] != 0.0:
-            raise ValueError("full_load.torque_nm must end at 0 N·m (high idle), so full throttle cannot over-speed the engine")
+            raise at_key(f"full_load.torque_nm.{len(fl.torque_nm) - 1}", "full_load.torque_nm must end at 0 N·m (high idle), so full throttle cannot over-speed the engine")
         if min(fl.torque_nm[:-1]) <= 0:
             raise ValueError("full_load.torque_nm must be > 0 below high idle")
         if self.motoring is not None and max(self.motoring.torque_nm) > 0:
@@ -120,7 +120,7 @@ class Engine(Spec):
             raise ValueError("idle_speed_rpm must lie inside the full_load speed range")
         pmax = max(n * math.pi / 30 * t for n, t in zip(fl.speed_rpm, fl.torque_nm)) / 1000
         if abs(pmax - self.rated_power_kw) > 0.03 * self.rated_power_kw:
-            raise ValueError(f"rated_power_kw = {self.rated_power_kw:g} but the full_load curve peaks at {pmax:.1f} kW")
+            raise at_key("rated_power_kw", f"rated_power_kw = {self.rated_power_kw:g} but the full_load curve peaks at {pmax:.1f} kW")
         if not self.idle_speed_rpm < self.rated_speed_rpm < fl.speed_rpm[-1]:
             raise ValueError("rated_speed_rpm must lie between idle and high idle")
         return self
@@ -204,21 +204,19 @@ class TorqueConverter(CsvBacked):
             raise ValueError("capacity_form performance_factor needs diameter_m")
         if min(self.torque_ratio) <= 0:
             raise ValueError("torque_ratio must be > 0")
-        for i, k, c in zip(self.speed_ratio, self.torque_ratio, cap):
+        for row, (i, k, c) in enumerate(zip(self.speed_ratio, self.torque_ratio, cap)):
             if i < 1.0:
-                if self.capacity_form == "k_factor" and c <= 0:
-                    raise ValueError(f"k_factor must be > 0 (at speed ratio {i:g})")
-                if self.capacity_form != "k_factor" and c <= 0:
-                    raise ValueError(f"capacity must be > 0 for speed ratio < 1 (at {i:g})")
+                if c <= 0:
+                    raise at_key(f"{form_col}.{row}", f"capacity must be > 0 for speed ratio < 1 (at {i:g})")
                 if k * i > 1.0 + 1e-9:
-                    raise ValueError(f"efficiency K·i = {k * i:.4f} exceeds 1 at speed ratio {i:g}")
+                    raise at_key(f"torque_ratio.{row}", f"efficiency K·i = {k * i:.4f} exceeds 1 at speed ratio {i:g}")
             elif i > 1.0:
                 if self.capacity_form == "k_factor":
-                    raise ValueError("k_factor tables cannot describe over-run (speed ratio > 1); drop those rows")
+                    raise at_key(f"speed_ratio.{row}", "k_factor tables cannot describe over-run (speed ratio > 1); drop those rows")
                 if c > 0:
-                    raise ValueError(f"over-run capacity must be <= 0 for speed ratio > 1 (at {i:g})")
+                    raise at_key(f"{form_col}.{row}", f"over-run capacity must be <= 0 for speed ratio > 1 (at {i:g})")
                 if k * i < 1.0 - 1e-9:
-                    raise ValueError(f"over-run row at speed ratio {i:g} would create energy (K·i = {k * i:.4f} < 1)")
+                    raise at_key(f"torque_ratio.{row}", f"over-run row at speed ratio {i:g} would create energy (K·i = {k * i:.4f} < 1)")
         return self
 
 
@@ -289,13 +287,13 @@ class Gearbox(Spec):
         for gi, g in enumerate(self.gears):
             for c in g.clutches:
                 if c not in self.clutches:
-                    raise ValueError(f"gear {gi + 1} names clutch {c!r}, which is not in clutches ({', '.join(self.clutches)})")
+                    raise at_key(f"gears.{gi}.clutches", f"gear {gi + 1} names clutch {c!r}, which is not in clutches ({', '.join(self.clutches)})")
             if len(set(g.clutches)) != len(g.clutches):
                 raise ValueError(f"gear {gi + 1} names a clutch twice")
         ratios = [g.ratio for g in self.gears]
-        for a, b in zip(ratios, ratios[1:]):
+        for gi, (a, b) in enumerate(zip(ratios, ratios[1:]), start=1):
             if not b < a:
-                raise ValueError("gear ratios must decrease from first gear up")
+                raise at_key(f"gears.{gi}.ratio", "gear ratios must decrease from first gear up")
         sets = [frozenset(g.clutches) for g in self.gears]
         if len(set(sets)) != len(sets):
             raise ValueError("two gears engage the same set of clutches")

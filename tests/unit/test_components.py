@@ -1,0 +1,170 @@
+"""Converter, clutch, road load, driver and gear-loss functions against hand-computed values."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hdpt.compile import RPM, converter_capacity_nms2, converter_params, gearbox_params
+from hdpt.model.driver import DriverParams, pedals
+from hdpt.model.gearbox import capacity_in_nm, clamp_force, piston_step, profile_pressure, slip_factor, through
+from hdpt.model.torque_converter import torques
+from hdpt.model.vehicle import VehicleParams, advance, road_load
+from hdpt.spec.vehicle import TorqueConverter
+from tests.conftest import make_vehicle
+
+TC_TABLE = dict(speed_ratio=[0.0, 0.5, 1.0, 1.5], torque_ratio=[2.0, 1.5, 1.0, 1.0])
+T_REF = [400.0, 300.0, 0.0, -200.0]
+
+
+def tc(**kw):
+    return TorqueConverter(**{**TC_TABLE, **kw})
+
+
+def tc_torques(conv, n_pump_rpm, n_turbine_rpm):
+    return torques(conv.ratio_axis, conv.torque_ratio, conv.capacity_nms2, conv.has_overrun,
+                   n_pump_rpm * RPM, n_turbine_rpm * RPM, 0)
+
+
+def _params(spec):
+    from hdpt.model.torque_converter import ConverterParams
+    cap = converter_capacity_nms2(spec)
+    return ConverterParams(np.array(spec.speed_ratio), np.array(spec.torque_ratio), cap, int(spec.speed_ratio[-1] > 1),
+                           0.5, np.zeros(4, np.int64), 2.0, 1e9)
+
+
+def test_converter_torque_at_known_ratio():
+    conv = _params(tc(capacity_form="reference_torque", input_torque_at_reference_nm=T_REF, reference_speed_rpm=1000.0))
+    # n_p = 2000 rpm, n_t = 1000 rpm: i = 0.5, T_p = 300 N·m × (2000/1000)² = 1200 N·m, T_t = 1.5 × T_p
+    t_p, t_t, i, _ = tc_torques(conv, 2000, 1000)
+    assert i == pytest.approx(0.5)
+    assert t_p == pytest.approx(1200.0)
+    assert t_t == pytest.approx(1800.0)
+    # over-run row: i = 1.25 interpolates T_ref = −100 N·m; at n_p = 1000 rpm T_p = −100, T_t = −100
+    t_p, t_t, i, _ = tc_torques(conv, 1000, 1250)
+    assert (t_p, t_t) == (pytest.approx(-100.0), pytest.approx(-100.0))
+
+
+def test_three_capacity_forms_agree():
+    ref = converter_capacity_nms2(tc(capacity_form="reference_torque", input_torque_at_reference_nm=[400.0, 300.0, 10.0, 0.0],
+                                     speed_ratio=[0.0, 0.5, 0.9, 1.0], torque_ratio=[2.0, 1.5, 1.05, 1.0]))
+    kf = [1000 / math.sqrt(t) for t in T_REF[:2]] + [1000 / math.sqrt(10.0)]
+    k_form = converter_capacity_nms2(tc(capacity_form="k_factor", k_factor_rpm_per_sqrt_nm=kf,
+                                        speed_ratio=[0.0, 0.5, 0.9], torque_ratio=[2.0, 1.5, 1.05]))
+    assert k_form == pytest.approx(ref[:3], rel=1e-12)
+    rho, d = 860.0, 0.4
+    lam = [t / (rho * 9.81 * 1000.0**2 * d**5) for t in (400.0, 300.0, 10.0)]  # T = λ ρ g n² D⁵, n in rpm
+    pf = converter_capacity_nms2(tc(capacity_form="performance_factor", performance_factor=lam, oil_density_kg_per_m3=rho,
+                                    diameter_m=d, speed_ratio=[0.0, 0.5, 0.9], torque_ratio=[2.0, 1.5, 1.05]))
+    assert pf == pytest.approx(ref[:3], rel=1e-12)
+
+
+def test_overrun_without_rows_mirrors_and_dissipates():
+    conv = _params(tc(capacity_form="reference_torque", input_torque_at_reference_nm=[400.0, 300.0, 0.0],
+                      speed_ratio=[0.0, 0.5, 1.0], torque_ratio=[2.0, 1.5, 1.0]))
+    # i = 2: T_p = T_t = −C(1/i)·ω_t², C(0.5) = 300 N·m at 1000 rpm; ω_t = 2000 rpm
+    t_p, t_t, i, _ = tc_torques(conv, 1000, 2000)
+    assert i == pytest.approx(2.0)
+    assert t_p == pytest.approx(-1200.0) and t_t == pytest.approx(-1200.0)
+    loss = t_p * 1000 * RPM - t_t * 2000 * RPM
+    assert loss > 0
+
+
+@pytest.mark.parametrize("bad, msg", [
+    (dict(torque_ratio=[2.0, 2.1, 1.0, 1.0]), "efficiency K·i = 1.0500 exceeds 1"),
+    (dict(speed_ratio=[0.0, 0.6, 0.5, 1.5]), "strictly increasing"),
+    (dict(input_torque_at_reference_nm=[400.0, 300.0, 0.0, 50.0]), "over-run capacity must be <= 0"),
+])
+def test_converter_table_rejected(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        tc(**{"capacity_form": "reference_torque", "input_torque_at_reference_nm": T_REF, **bad})
+
+
+def test_clutch_capacity_eq12():
+    gb = gearbox_params(make_vehicle())
+    c = 3  # C1 of hd16t: area 0.025 m², preload 1500 N, 2e5 N/m × 2 mm, μ 0.12, 16 surfaces, R 0.14 m, ratio 2
+    p_pa = 13e5
+    clamp = clamp_force(gb.cl, c, p_pa, 0.002)
+    assert clamp == pytest.approx(13e5 * 0.025 - (1500 + 2e5 * 0.002))  # 30,600 N (eq 11)
+    assert capacity_in_nm(gb.cl, c, clamp) == pytest.approx(0.12 * 30600 * 16 * 0.14 / 2.0)  # eq 12 / ratio
+    assert clamp_force(gb.cl, c, p_pa, 0.0019) == 0.0  # plates not yet touched: no torque
+    assert slip_factor(0.05, -0.01 / RPM, 0.0) == pytest.approx(1.0)
+    assert slip_factor(0.05, -0.01 / RPM, 1e4) == pytest.approx(0.95)
+
+
+def test_piston_fills_to_the_plates_and_returns():
+    gb = gearbox_params(make_vehicle())
+    x, v = 0.0, 0.0
+    for k in range(200):  # 2.5 bar fill pressure for 0.2 s at 1 ms
+        x, v = piston_step(gb.cl, 0, 2.5e5, x, v, 1e-3)
+    assert x == 0.002 and v == 0.0
+    for k in range(200):
+        x, v = piston_step(gb.cl, 0, 0.0, x, v, 1e-3)
+    assert x == 0.0 and v == 0.0
+    # the profile: fill step held, then the ramp to 13 bar
+    assert profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, 0, 0.1) == pytest.approx(2.5e5)
+    assert profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, 0, 0.655) == pytest.approx(8e5)
+    assert profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, 0, 5.0) == pytest.approx(13e5)
+
+
+def test_power_flow_aware_efficiency():
+    assert through(100.0, 10.0, 3.0, 0.9) == pytest.approx(270.0)  # driving: T·i·η
+    assert through(-100.0, 10.0, 3.0, 0.9) == pytest.approx(-100.0 * 3.0 / 0.9)  # coasting: T·i/η
+
+
+VEH = VehicleParams(16000.0, 0.007, 5.6, 1.188, 0.488, 38.0, 94176.0, 9.81, 3.9, 0.97)
+
+
+def test_road_load_hand_computed():
+    f_g, f_r, f_a = road_load(VEH, 20.0, 0.0, 1.0)
+    assert f_a == pytest.approx(0.5 * 1.188 * 5.6 * 400)  # 1330.56 N
+    assert f_r == pytest.approx(16000 * 9.81 * 0.007)  # 1098.72 N
+    assert f_g == 0.0
+    th = math.atan(0.05)
+    f_g, f_r, _ = road_load(VEH, 20.0, math.sin(th), math.cos(th))
+    assert f_g == pytest.approx(16000 * 9.81 * 0.05 / math.sqrt(1 + 0.05**2))  # 7838.2 N
+    assert f_r == pytest.approx(16000 * 9.81 * 0.007 / math.sqrt(1 + 0.05**2))
+
+
+def test_friction_never_moves_a_stopped_vehicle():
+    # stopped, brake and rolling resistance larger than the drive force: stays put
+    assert advance(0.0, 500.0, 2000.0, 16000.0, 1e-3) == (0.0, 500.0)
+    # moving slowly with strong braking: stops exactly at zero, never reverses
+    v, fric = advance(0.001, 0.0, 50000.0, 16000.0, 1e-3)
+    assert v == 0.0 and 0 < fric < 50000.0
+    # only a drive force above friction (here a grade pulling back) moves it
+    v, _ = advance(0.0, -3000.0, 2000.0, 16000.0, 1e-3)
+    assert v == pytest.approx(-1000.0 / 16000.0 * 1e-3)
+
+
+DRV = DriverParams(0.6, 0.15, 0.4, 0.1, 0.0, 0.0, 0.3, 0.1)
+
+
+def test_pi_driver_hand_computed_and_antiwindup():
+    thr, brk, it, ib = pedals(DRV, 11.0, 0.0, 10.0, 0.0, 0.0, 1e-3)  # error 1 m/s
+    assert it == pytest.approx(0.15 * 1.0 * 1e-3)
+    assert thr == pytest.approx(0.6 * 1.0 + it) and brk == 0.0
+    # large error: the throttle saturates and the integrator does not wind up
+    it = 0.0
+    for _ in range(5000):
+        thr, brk, it, ib = pedals(DRV, 30.0, 0.0, 10.0, it, 0.0, 1e-3)
+    assert thr == 1.0 and it == 0.0
+    # too fast: the brake PI acts, never both pedals
+    thr, brk, it, ib = pedals(DRV, 10.0, 0.0, 12.0, 0.0, 0.0, 1e-3)
+    assert thr == 0.0 and brk == pytest.approx(0.4 * 2.0 + 0.1 * 2.0 * 1e-3)
+    # at a stop with a zero target the driver holds the brake
+    assert pedals(DRV, 0.0, 0.0, 0.05, 0.3, 0.2, 1e-3) == (0.0, 0.3, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("err", np.linspace(-5, 5, 41))
+def test_never_both_pedals(err):
+    thr, brk, _, _ = pedals(DRV, 10.0 + err, 0.0, 10.0, 0.2, 0.2, 1e-3)
+    assert thr * brk == 0.0 and 0.0 <= thr <= 1.0 and 0.0 <= brk <= 1.0
+
+
+def test_converter_params_from_shipped_vehicle_scale_stall():
+    v = make_vehicle()
+    c = converter_params(v)
+    # capacity at stall: 1,550 rpm full-throttle stall means C(0)·ω² = T_full(1550 rpm)
+    t_full = np.interp(1550.0, v.engine.full_load.speed_rpm, v.engine.full_load.torque_nm)
+    assert c.capacity_nms2[0] * (1550 * RPM) ** 2 == pytest.approx(t_full, rel=1e-4)
