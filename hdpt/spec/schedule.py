@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hdpt.spec.base import Spec, same_length, strictly_increasing
+from hdpt.spec.base import Spec, at_key, same_length, strictly_increasing
 
 
 class FixedGear(Spec):
@@ -92,10 +92,9 @@ class Schedule(Spec):
 
     @model_validator(mode="after")
     def _check(self):
+        if getattr(self, self.kind) is None:
+            raise at_key("kind", f"kind {self.kind} needs a {self.kind}: section")
         for k in ("fixed", "engine_speed", "speed_throttle"):
-            present = getattr(self, k) is not None
-            if k == self.kind and not present:
-                raise ValueError(f"kind {self.kind} needs a {k}: section")
-            if k != self.kind and present:
-                raise ValueError(f"section {k} does not belong to kind {self.kind}")
+            if k != self.kind and getattr(self, k) is not None:
+                raise at_key(k, f"section {k} does not belong to kind {self.kind}")
         return self

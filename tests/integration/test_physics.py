@@ -1,0 +1,121 @@
+"""Physics of whole runs: energy closure, step convergence, shifts from the log, standstill."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hdpt.api import load_inputs, run
+from hdpt.compile import compile_run
+from hdpt.errors import SimulationFault, UsageError
+from hdpt.sim import kernel as K
+from hdpt.sim.run import simulate
+from tests.conftest import CYCLES, HD16T, VEHICLES, inputs_with, make_cycle, make_vehicle
+
+RPM = math.pi / 30
+
+
+@pytest.mark.parametrize("cycle", CYCLES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("vehicle", VEHICLES, ids=lambda p: p.stem)
+def test_energy_audit_closes_every_vehicle_and_cycle(vehicle, cycle):
+    out = run(load_inputs(vehicle, cycle=cycle), write_log=False)
+    e = out.summary["energy_audit"]
+    assert abs(e["residual_frac"]) < 1e-6  # "well under 1 %": the audit closes to round-off
+    assert e["engine_work_positive_j"] > 0 and e["fuel_energy_j"] > e["engine_work_positive_j"]
+    for k in ("converter_loss_j", "gear_and_final_drive_loss_j", "clutch_slip_loss_j", "brake_j", "rolling_resistance_j", "aero_drag_j"):
+        assert e[k] >= -1e-6, k  # losses never create energy
+    s = out.summary
+    assert s["fuel_kg"] > 0 and s["distance_km"] > 0
+    # heavy vehicles fall behind on US06 (80 mph) but never by much, and never run ahead
+    assert 0.85 * s["target_distance_km"] < s["distance_km"] < 1.01 * s["target_distance_km"] + 0.01
+
+
+def test_ftp75_uses_engine_braking_and_fuel_cut(hd16t_inputs):
+    out = run(hd16t_inputs, log_rate_hz=10)
+    assert out.summary["energy_audit"]["engine_work_negative_j"] < -1e5
+    assert out.result.log[:, K.L_CUT].max() == 1.0
+
+
+def test_halving_the_step_changes_ftp75_fuel_by_under_half_a_percent(hd16t_inputs):
+    f1 = run(hd16t_inputs, dt_s=1e-3, write_log=False).summary["fuel_kg"]
+    f05 = run(hd16t_inputs, dt_s=5e-4, write_log=False).summary["fuel_kg"]
+    assert abs(f1 - f05) / f05 < 0.005
+
+
+def test_unstable_step_is_refused_with_the_limiting_parameter(hd16t_inputs):
+    with pytest.raises(UsageError, match=r"piston.*largest stable step is 2\.\d+ ms"):
+        run(hd16t_inputs, dt_s=5e-3, write_log=False)
+
+
+def test_a_shift_interrupts_torque_and_the_slip_goes_to_zero(hd16t_inputs):
+    c = compile_run(hd16t_inputs.vehicle, make_cycle([0, 30, 60], [0, 12, 12]), hd16t_inputs.schedule, log_rate_hz=1000)
+    log = simulate(c).log
+    gear, tgt, phase = log[:, K.L_GEAR], log[:, K.L_TGT], log[:, K.L_PHASE]
+    start = int(np.argmax(tgt != gear))  # first shift (1 -> 2)
+    assert gear[start] == 1 and tgt[start] == 2
+    end = start + int(np.argmax(phase[start:] == 0))
+    during = slice(start, end)
+    t_in = log[during, K.L_TIN]
+    # torque interruption: the path is open (zero clutch torque) while the on-coming clutch fills
+    open_rows = np.flatnonzero(t_in == 0.0)
+    assert len(open_rows) >= 40  # ≥ 40 ms at 1 kHz: release + apply delay + fill
+    assert log[start + open_rows[0], K.L_TOUT] == 0.0
+    # then the on-coming clutch slips with growing capacity until the slip is gone
+    slip = np.abs(log[during, K.L_SLIP])
+    assert slip.max() > 10 * RPM
+    # at lock the slip is within the threshold or crossed zero during the last step
+    assert slip[-1] < 0.05 * slip.max()
+    assert np.all(np.diff(slip[-20:]) < 0)  # synchronising: the slip falls steadily to the lock
+    assert gear[end] == 2 and tgt[end] == 2 and log[end + 5, K.L_SLIP] == 0.0
+    # the turbine speed is tied to the wheels again after lock
+    g = c.params.gb.ratio[1] * c.params.veh.final_ratio / c.params.veh.wheel_radius_m
+    assert log[end + 5, K.L_WT] == pytest.approx(g * log[end + 5, K.L_V], rel=1e-9)
+
+
+def test_stands_still_with_the_brake_held(hd16t_inputs):
+    out = run(inputs_with(cycle=make_cycle([0, 120], [0, 0])), log_rate_hz=10)
+    log = out.result.log
+    assert out.summary["distance_km"] == 0.0
+    assert np.all(log[:, K.L_V] == 0.0) and np.all(log[:, K.L_BRK] > 0)
+    # the converter creeps (turbine stalled, pump loaded) but the engine holds idle
+    assert log[-1, K.L_WE] == pytest.approx(600 * RPM, rel=0.02)
+
+
+def test_never_rolls_back_on_flat_ground(hd16t_inputs):
+    out = run(hd16t_inputs, log_rate_hz=1000)
+    assert out.result.log[:, K.L_V].min() >= 0.0
+
+
+def test_holds_on_a_grade_only_with_brake(hd16t_inputs):
+    # 10 % uphill, at rest, driver holds the brake: static friction holds it
+    out = run(inputs_with(cycle=make_cycle([0, 30], [0, 0], grade_frac=[0.1, 0.1])), log_rate_hz=10)
+    assert out.summary["distance_km"] == 0.0
+
+
+def test_more_mass_more_fuel(hd16t_inputs):
+    cyc = make_cycle(*zip(*[(t, v) for t, v in zip(hd16t_inputs.cycle.time_s[:600], hd16t_inputs.cycle.speed_si()[:600])]))
+    base = run(inputs_with(cycle=cyc), write_log=False).summary["fuel_kg"]
+    heavy = make_vehicle(lambda d: d["body"].update(mass_kg=24000.0))
+    assert run(inputs_with(vehicle=heavy, cycle=cyc), write_log=False).summary["fuel_kg"] > base * 1.1
+
+
+def test_engine_stall_stops_the_run_with_time_and_state(hd16t_inputs):
+    def weak(d):
+        d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
+        d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
+
+    with pytest.raises(SimulationFault) as e:
+        run(inputs_with(vehicle=make_vehicle(weak), cycle=make_cycle([0, 60], [0, 0])), write_log=False)
+    assert e.value.kind == "engine_stall"
+    assert 0 < e.value.time_s < 60
+    assert e.value.state["spd_engine_rpm"] < 300
+    assert "t = " in str(e.value) and "spd_engine_rpm=" in str(e.value)
+
+
+def test_lockup_engages_and_audit_still_closes():
+    veh = make_vehicle(lambda d: d["torque_converter"].update(lockup={"gears": [3, 4], "min_speed_ratio": 0.85, "min_engine_speed_rpm": 1000.0}))
+    out = run(inputs_with(vehicle=veh), log_rate_hz=10)
+    assert out.result.log[:, K.L_LOCK].max() == 1.0
+    assert abs(out.summary["energy_audit"]["residual_frac"]) < 1e-6
+    base = run(inputs_with(), write_log=False).summary["energy_audit"]["converter_loss_j"]
+    assert out.summary["energy_audit"]["converter_loss_j"] < base
