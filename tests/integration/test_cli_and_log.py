@@ -1,0 +1,173 @@
+"""The command line through click's runner, output files, and an MCAP round trip."""
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+from mcap.reader import make_reader
+
+from hdpt.api import run
+from hdpt.cli import main
+from hdpt.sim import kernel as K
+from tests.conftest import HD16T, ROOT, inputs_with, make_cycle
+
+SHORT = ROOT / "cycles" / "nycc.yaml"  # 598 s
+
+
+def invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_run_writes_log_and_summary(tmp_path):
+    r = invoke("run", HD16T, "--cycle", "nycc", "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    mcap = tmp_path / "hd16t-nycc-baseline_engine_speed.mcap"
+    summ = tmp_path / "hd16t-nycc-baseline_engine_speed.summary.json"
+    assert mcap.exists() and summ.exists()
+    assert f"wrote {mcap}" in r.output and "fuel economy" in r.output
+    s = json.loads(summ.read_text())
+    for key in ("fuel_kg", "fuel_l", "fuel_l_per_100km", "mpg_us", "distance_km", "target_distance_km", "duration_s",
+                "shift_count", "time_in_gear_s", "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s",
+                "alpha_deg", "dt_s", "hdpt_version", "energy_audit"):
+        assert key in s
+    assert {"residual_j", "residual_frac", "fuel_energy_j"} <= set(s["energy_audit"])
+    assert s["fuel_l"] == pytest.approx(s["fuel_kg"] / 0.832)
+    assert s["mpg_us"] == pytest.approx((s["distance_km"] / 1.609344) / (s["fuel_l"] / 3.785411784))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_json_option_and_options_reach_the_run(tmp_path):
+    r = invoke("run", HD16T, "--cycle", SHORT, "--schedule", "hd16t_speed_throttle", "--alpha", "65", "--dt-ms", "0.5",
+               "--out", tmp_path, "--no-log", "--json")
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert s["alpha_deg"] == 65 and s["dt_s"] == 0.0005 and s["schedule"] == "hd16t_speed_throttle"
+    assert list(tmp_path.iterdir()) == [tmp_path / "hd16t-nycc-hd16t_speed_throttle.summary.json"]
+
+
+def _bad_inputs(tmp: Path) -> dict[str, tuple[list, str]]:
+    text = HD16T.read_text()
+    shutil.copytree(ROOT / "cycles", tmp / "cycles")
+    shutil.copytree(ROOT / "schedules", tmp / "schedules")
+    (tmp / "vehicles").mkdir()
+
+    def vehicle(name, new_text):
+        p = tmp / "vehicles" / f"{name}.yaml"
+        p.write_text(new_text)
+        return p
+
+    d = yaml.safe_load(text)
+    d["torque_converter"]["torque_ratio"][10] = 1.5
+    eff = vehicle("eff", yaml.safe_dump(d, sort_keys=False))
+    back = tmp / "back.yaml"
+    back.write_text("schema_version: 1\nname: back\ntime_s: [0, 2, 1]\nspeed_mps: [0, 1, 1]\n")
+    return {
+        "malformed": ([vehicle("m", text.replace("mass_kg: 16000.0", "mass_kg: [1"))], "malformed YAML"),
+        "unknown key": ([vehicle("u", text.replace("mass_kg: 16000.0", "mass_kg: 16000.0\n  colour: red"))], "body.colour: unknown key"),
+        "missing key": ([vehicle("k", text.replace("  mass_kg: 16000.0\n", ""))], "body.mass_kg: missing required key"),
+        "wrong type": ([vehicle("t", text.replace("mass_kg: 16000.0", "mass_kg: heavy"))], "body.mass_kg: Input should be a valid number"),
+        "out of range": ([vehicle("r", text.replace("mass_kg: 16000.0", "mass_kg: 1.0e9"))], "body.mass_kg: Input should be less than"),
+        "non-monotone": ([vehicle("n", text.replace("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"))], "strictly increasing"),
+        "efficiency": ([eff], "efficiency K·i = 1.2000 exceeds 1"),
+        "time backwards": ([HD16T, "--cycle", back], "time runs backwards"),
+        "no such file": ([tmp / "nope.yaml"], "file does not exist"),
+        "unknown stem": ([HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
+    }
+
+
+@pytest.mark.parametrize("case", ["malformed", "unknown key", "missing key", "wrong type", "out of range", "non-monotone",
+                                  "efficiency", "time backwards", "no such file", "unknown stem"])
+def test_bad_input_exits_2_with_message_and_no_files(tmp_path, case):
+    args, msg = _bad_inputs(tmp_path)[case]
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["run", *map(str, args), "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert msg in r.stderr
+    assert r.stderr.startswith("error: ")
+    assert "Traceback" not in r.output
+    if case not in ("no such file", "unknown stem", "time backwards"):
+        assert f"{args[0]}:" in r.stderr  # names the file ...
+        if case not in ("missing key",):
+            assert any(ch.isdigit() for ch in r.stderr.split(":")[1])  # ... and the line
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_fault_exits_3_and_keeps_only_a_fault_log(tmp_path):
+    d = yaml.safe_load(HD16T.read_text())
+    d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
+    d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
+    (tmp_path / "vehicles").mkdir()
+    p = tmp_path / "vehicles" / "weak.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    r = CliRunner().invoke(main, ["run", str(p), "--cycle", str(SHORT), "--schedule", str(ROOT / "schedules/baseline_engine_speed.yaml"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 3
+    assert "engine_stall" in r.stderr and "t = " in r.stderr
+    assert sorted(x.name for x in (tmp_path / "o").iterdir()) == ["hd16t-nycc-baseline_engine_speed.fault.mcap"]
+
+
+def test_interrupt_leaves_no_files(tmp_path):
+    def stop(done, total):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(inputs_with(), out_dir=tmp_path, progress=stop)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_mcap_round_trip(tmp_path):
+    cyc = make_cycle([0, 20, 40, 60], [0, 10, 10, 0], name="short")
+    out = run(inputs_with(cycle=cyc), out_dir=tmp_path, log_rate_hz=50)
+    mem = run(inputs_with(cycle=cyc), log_rate_hz=50).result.log
+    with out.mcap_path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == {"/driver", "/engine", "/converter", "/gearbox", "/vehicle", "/fuel", "/events"}
+        schemas = {summary.schemas[c.schema_id].name for c in topics.values()}
+        assert "foxglove.Log" in schemas
+        for c in topics.values():
+            sch = summary.schemas[c.schema_id]
+            assert c.message_encoding == "json" and sch.encoding == "jsonschema"
+            text = sch.data.decode()
+            assert "$ref" not in text and "anyOf" not in text and "null" not in text
+        assert all(ch.compression == "zstd" for ch in summary.chunk_indexes)
+        assert summary.statistics.message_count == 6 * len(mem) + summary.statistics.channel_message_counts[topics["/events"].id]
+        speeds, gears, events, times = [], [], [], []
+        for schema, channel, msg in reader.iter_messages(topics=["/vehicle", "/gearbox", "/events"]):
+            d = json.loads(msg.data)
+            if channel.topic == "/vehicle":
+                speeds.append(d["spd_vehicle_mps"])
+                times.append(msg.log_time)
+            elif channel.topic == "/gearbox":
+                gears.append(d["gear"])
+                assert set(d["clutches"]) == {"CL", "CH", "CR", "C1", "C2"}
+            else:
+                events.append(d)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: json.loads(a.data) for a in reader.iter_attachments()}
+    assert np.allclose(speeds, mem[:, K.L_V], rtol=1e-6, atol=1e-12)
+    assert gears == mem[:, K.L_GEAR].astype(int).tolist()
+    # nanosecond log times: the run's wall-clock start plus simulated time
+    assert np.diff(times).min() == 20_000_000 and 1.6e18 < times[0] < 4.1e18
+    assert any("shift 1→2 started" in e["message"] for e in events) and all(e["level"] in (2, 3, 5) for e in events)
+    assert meta["run_config"]["vehicle"] == "hd16t" and meta["run_config"]["alpha_deg"] == "40"
+    assert float(meta["run_summary"]["fuel_kg"]) == pytest.approx(out.summary["fuel_kg"])
+    assert attachments["vehicle.json"]["name"] == "hd16t" and attachments["cycle.json"]["name"] == "short"
+    assert "schedule.json" in attachments
+
+
+@pytest.mark.skipif(shutil.which("node") is None or not os.environ.get("HDPT_MCAP_CHECK"), reason="set HDPT_MCAP_CHECK to the checker folder")
+def test_independent_checker_accepts_the_log(tmp_path):
+    import subprocess
+
+    out = run(inputs_with(), out_dir=tmp_path)
+    res = subprocess.run(["node", str(Path(os.environ["HDPT_MCAP_CHECK"]) / "check.mjs"), str(out.mcap_path), "--json"],
+                         capture_output=True, text=True)
+    report = json.loads(res.stdout)
+    assert res.returncode == 0 and report["ok"] and report["errors"] == [], report["errors"]
