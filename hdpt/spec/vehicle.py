@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pathlib import Path
 
-from hdpt.spec.base import SCHEMA_VERSION, CsvBacked, Spec, at_key, same_length, strictly_increasing
+from pydantic import Field, ValidationInfo, model_validator
+
+from hdpt.spec.base import SCHEMA_VERSION, CsvBacked, Spec, at_key, read_csv_columns, same_length, strictly_increasing
 
 # ----------------------------------------------------------------------------- engine
 
@@ -50,9 +52,12 @@ class FuelMap(Spec):
     """Steady-state fuel map on a speed × torque grid; rows are speeds, columns torques.
 
     Give either ``fuel_g_per_s`` (full grid, torque axis starting at 0 N·m) or
-    ``bsfc_g_per_kwh`` for torque > 0 plus ``zero_torque_fuel_g_per_s`` per speed.
+    ``bsfc_g_per_kwh`` for torque > 0 plus ``zero_torque_fuel_g_per_s`` per speed. With ``csv:``
+    the grid is read from a long-format CSV next to the YAML (columns speed_rpm, torque_nm and
+    fuel_g_per_s, one row per grid point, every speed × torque combination present).
     """
 
+    csv: str | None = Field(None, description="Long-format CSV (speed_rpm, torque_nm, fuel_g_per_s) holding the grid")
     source: str = Field("", description="Where the numbers come from and how they were scaled")
     speed_rpm: list[float] = Field(..., min_length=2, description="Speed axis, strictly increasing, rpm")
     torque_nm: list[float] = Field(..., min_length=2, description="Torque axis, strictly increasing, starting at 0 N·m")
@@ -63,6 +68,25 @@ class FuelMap(Spec):
     zero_torque_fuel_g_per_s: list[float] | None = Field(
         None, description="Fuel flow at 0 N·m per speed, g/s; required with bsfc_g_per_kwh"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _load_csv(cls, data, info: ValidationInfo):
+        if not isinstance(data, dict) or "csv" not in data:
+            return data
+        rel = data["csv"]
+        cols = read_csv_columns(Path((info.context or {}).get("base_dir", ".")) / str(rel))
+        need = ("speed_rpm", "torque_nm", "fuel_g_per_s")
+        if any(c not in cols for c in need):
+            raise ValueError(f"{rel}: needs the columns {', '.join(need)}")
+        speeds = sorted(set(cols["speed_rpm"]))
+        torques = sorted(set(cols["torque_nm"]))
+        grid = {(n, t): q for n, t, q in zip(cols["speed_rpm"], cols["torque_nm"], cols["fuel_g_per_s"])}
+        missing = [(n, t) for n in speeds for t in torques if (n, t) not in grid]
+        if missing:
+            raise ValueError(f"{rel}: not a full grid, e.g. no row for {missing[0][0]:g} rpm, {missing[0][1]:g} N·m")
+        return {**data, "speed_rpm": speeds, "torque_nm": torques,
+                "fuel_g_per_s": [[grid[(n, t)] for t in torques] for n in speeds]}
 
     @model_validator(mode="after")
     def _check(self):

@@ -142,3 +142,23 @@ def test_schedule_downshift_below_upshift(tmp_path):
             "    - {from_gear: 1, pedal_pct: [0, 100], upshift_speed_mph: [10, 15], downshift_speed_mph: [11, 12]}\n")
     with pytest.raises(ConfigError, match="must lie below the upshift line"):
         load_schedule(write(tmp_path, "s.yaml", text))
+
+
+def test_tables_from_csv_equal_inline(tmp_path):
+    d = yaml.safe_load(HD16T_TEXT)
+    fm = d["engine"]["fuel_map"]
+    rows = ["speed_rpm,torque_nm,fuel_g_per_s"] + [
+        f"{n},{t},{fm['fuel_g_per_s'][i][j]}" for i, n in enumerate(fm["speed_rpm"]) for j, t in enumerate(fm["torque_nm"])]
+    (tmp_path / "fuel.csv").write_text("\n".join(rows) + "\n")
+    fl = d["engine"]["full_load"]
+    (tmp_path / "fl.csv").write_text("speed_rpm,torque_nm\n" + "".join(f"{n},{t}\n" for n, t in zip(fl["speed_rpm"], fl["torque_nm"])))
+    d["engine"]["fuel_map"] = {"source": "csv", "csv": "fuel.csv"}
+    d["engine"]["full_load"] = {"csv": "fl.csv"}
+    p = tmp_path / "v.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    v, ref = load_vehicle(p), load_vehicle(HD16T)
+    assert v.engine.fuel_map.fuel_g_per_s == ref.engine.fuel_map.fuel_g_per_s
+    assert v.engine.full_load.torque_nm == ref.engine.full_load.torque_nm
+    (tmp_path / "fuel.csv").write_text("\n".join(rows[:-1]) + "\n")
+    with pytest.raises(ConfigError, match="not a full grid"):
+        load_vehicle(p)

@@ -1,0 +1,79 @@
+"""End-to-end benchmark of `hdpt run vehicles/hd16t.yaml`. Prints one JSON line.
+
+Measures, on this machine:
+* the first run's JIT compile cost (a fresh, empty cache folder), then
+* the median of N warm runs of the whole command (process start, load, simulate, write log and
+  summary) and the peak resident memory of those processes, and
+* in one process, the time of the simulation with no log against the same run writing the
+  50 Hz MCAP log, so the cost of writing the log is visible on its own.
+
+    python bench/bench_run.py [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def timed_cli(args, env) -> tuple[float, float]:
+    """Wall time and peak resident memory (MB) of one `hdpt` process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "hdpt", *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"hdpt {' '.join(args)} failed with exit code {proc.returncode}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "HDPT_CACHE_DIR": str(Path(tmp) / "cache")}
+        env.pop("NUMBA_CACHE_DIR", None)
+        out = str(Path(tmp) / "runs")
+        cold, cold_mb = timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], env)
+        warm_runs = [timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], env) for _ in range(a.repeat)]
+        warm = [w for w, _ in warm_runs]
+        peak_mb = max(m for _, m in warm_runs)
+        mcap_mb = (Path(out) / "hd16t-ftp75-baseline_engine_speed.mcap").stat().st_size / 1e6
+
+        os.environ.update(env)
+        from hdpt import api  # imported after the cache folder is set
+
+        inputs = api.load_inputs(ROOT / "vehicles/hd16t.yaml")
+        api.run(inputs, out_dir=out)  # warm
+        no_log, with_log = [], []
+        for _ in range(a.repeat):
+            t0 = time.perf_counter()
+            api.run(inputs, out_dir=out, write_log=False)
+            no_log.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            api.run(inputs, out_dir=out)
+            with_log.append(time.perf_counter() - t0)
+    med = statistics.median
+    print(json.dumps({
+        "bench": "run_end_to_end", "command": "hdpt run vehicles/hd16t.yaml", "repeat": a.repeat,
+        "first_run_with_compile_s": round(cold, 3), "warm_run_median_s": round(med(warm), 3),
+        "warm_run_min_s": round(min(warm), 3), "jit_compile_s_estimate": round(cold - med(warm), 3),
+        "peak_rss_mb_warm": round(peak_mb, 1), "peak_rss_mb_first_run": round(cold_mb, 1), "mcap_mb": round(mcap_mb, 2),
+        "in_process_no_log_median_s": round(med(no_log), 3), "in_process_with_log_median_s": round(med(with_log), 3),
+        "log_writing_s": round(med(with_log) - med(no_log), 3),
+    }))
+
+
+if __name__ == "__main__":
+    main()
