@@ -101,6 +101,7 @@ CHANNELS: dict[str, list[tuple[str, str, str, str]]] = {
         ("trq_full_load_nm", "trq_full_load_nm", _N, "Full-load torque at the current speed, N·m"),
         ("pwr_engine_w", "pwr_engine_w", _N, "Brake power, W"),
         ("fuel_cut", "fuel_cut", _I, "1 while fuel is cut (overrun)"),
+        ("spd_vehicle_mps", "spd_vehicle_mps", _N, "Vehicle speed, m/s (repeated here so one topic gives an engine-speed vs vehicle-speed XY plot)"),
     ],
     "/converter": [
         ("speed_ratio", "speed_ratio", _N, "Turbine over pump speed"),
