@@ -8,8 +8,13 @@ text. Numbers are written with 7 significant digits, integers as integers.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+
+_POW10 = np.array([float(f"1e{k}") for k in range(-310, 310)])  # _POW10[k + 310] = 10**k (inf above 1e308)
+_POW10_OFFSET = 310
 
 KIND_NUMBER = 0
 KIND_INTEGER = 1
@@ -52,8 +57,13 @@ def put_number(buf, pos, x):
         buf[pos] = 45
         pos += 1
         x = -x
-    e = int(np.floor(np.log10(x)))
-    m = int(np.round(x / 10.0 ** (e - 6)))
+    # decimal exponent from the binary one, corrected against the table of powers of ten
+    e = int(math.floor((math.frexp(x)[1] - 1) * 0.30102999566398120))
+    if x >= _POW10[e + 1 + _POW10_OFFSET]:
+        e += 1
+    elif x < _POW10[e + _POW10_OFFSET]:
+        e -= 1
+    m = int(np.round(x / _POW10[e - 6 + _POW10_OFFSET]))
     if m >= 10_000_000:
         m //= 10
         e += 1
