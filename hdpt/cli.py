@@ -15,8 +15,9 @@ from hdpt.errors import HdptError
 class Progress:
     """A one-line progress bar on stderr, shown only once a run has taken more than a moment."""
 
-    def __init__(self, label: str, delay_s: float = 0.5):
+    def __init__(self, label: str, delay_s: float = 0.5, unit: str = "s simulated"):
         self.label = label
+        self.unit = unit
         self.t0 = time.monotonic()
         self.delay_s = delay_s
         self.shown = False
@@ -27,7 +28,7 @@ class Progress:
             return
         frac = done / total if total > 0 else 1.0
         bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {done:8.0f} / {total:.0f} s simulated")
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {done:8.0f} / {total:.0f} {self.unit}")
         sys.stderr.flush()
         self.shown = True
 
@@ -88,3 +89,189 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     for p in (out.mcap_path, out.summary_path):
         if p is not None:
             click.echo(f"wrote {p}", err=as_json)
+
+
+def _settings(method: str, accelerations: str | None, hysteresis_mph: float, min_upshift_mph: float):
+    from hdpt.errors import UsageError
+    from hdpt.study.derive import ACCELERATIONS_MPH_PER_S, DeriveSettings
+
+    acc = ACCELERATIONS_MPH_PER_S
+    if accelerations:
+        try:
+            acc = tuple(float(a) for a in accelerations.split(","))
+        except ValueError:
+            raise UsageError(f"--accelerations {accelerations!r}: expected a comma list of mph/s") from None
+    return DeriveSettings(method=method.replace("-", "_"), accelerations_mph_per_s=acc, hysteresis_mph=hysteresis_mph,
+                          min_upshift_speed_mph=min_upshift_mph)
+
+
+def _study_options(f):
+    f = click.option("--method", type=click.Choice(["dynamic", "quasi-static"]), default="dynamic", show_default=True,
+                     help="Schedule derivation: manual-gear ramps simulated, or steady operating points.")(f)
+    f = click.option("--accelerations", help="Ramp accelerations in mph/s (default 0.2,0.4,0.6,0.8,1,2,3).")(f)
+    f = click.option("--hysteresis-mph", type=float, default=3.0, show_default=True, help="Downshift line below the upshift line.")(f)
+    f = click.option("--min-upshift-mph", type=float, default=5.0, show_default=True, help="Never upshift below this speed.")(f)
+    return f
+
+
+def _jobs_log(f):
+    f = click.option("--jobs", type=int, default=None, help="Parallel simulations (default: all cores).")(f)
+    f = click.option("--log", "write_logs", is_flag=True, help="Also write each run's MCAP log into --out/logs.")(f)
+    return f
+
+
+@main.command("derive-schedule")
+@click.argument("vehicle", type=click.Path(dir_okay=False))
+@click.option("--alpha", "alpha_text", help="Throttle slope angle α, degrees (default: the vehicle file's).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Schedule file to write.")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to --output).")
+@_study_options
+def derive_schedule(vehicle, alpha_text, output, plots_dir, method, accelerations, hysteresis_mph, min_upshift_mph):
+    """Derive the fuel-optimal speed–throttle schedule for one α (MODEL.md §9)."""
+    from pathlib import Path
+
+    from hdpt.api import file_sha256
+    from hdpt.io import plots
+    from hdpt.spec import load_vehicle
+    from hdpt.study.derive import derive
+    from hdpt.study.runner import parse_alphas, write_schedule
+
+    vpath = Path(vehicle)
+    veh = load_vehicle(vpath)
+    alpha = parse_alphas(alpha_text)[0] if alpha_text else veh.engine_controller.alpha_deg
+    s = _settings(method, accelerations, hysteresis_mph, min_upshift_mph)
+    d = derive(veh, alpha, s, vehicle_sha256=file_sha256(vpath), vehicle_file=str(vpath))
+    out = Path(output)
+    write_schedule(d.schedule, out)
+    pdir = Path(plots_dir) if plots_dir else out.parent
+    pdir.mkdir(parents=True, exist_ok=True)
+    ai = min(range(len(s.accelerations_mph_per_s)), key=lambda k: abs(s.accelerations_mph_per_s[k] - 1.0))
+    pngs = [plots.fuel_rate_by_gear(d.curves, ai, s.accelerations_mph_per_s, veh.name, pdir / f"{out.stem}.fuel_rate.png"),
+            plots.shift_map(d.schedule, d.points, f"{veh.name}, α = {alpha:g}° ({s.method})", pdir / f"{out.stem}.shift_map.png")]
+    click.echo(f"{veh.name}, α = {alpha:g}°, method {s.method}: crossing points (speed mph @ pedal %)")
+    for fit in d.fits:
+        g = fit["from_gear"]
+        pts = ", ".join(f"{p['speed_mph']:.1f}@{p['pedal_pct']:.0f}" for p in d.points if p["from_gear"] == g)
+        click.echo(f"  {g}→{g + 1}: {pts or 'none'}; fit v = {fit['intercept_mph']:.2f} + {fit['slope_mph_per_pedal_pct']:.4f}·pedal, "
+                   f"clamped ≥ {fit['min_upshift_speed_mph']:.1f} mph")
+    for p in (out, *pngs):
+        click.echo(f"wrote {p}")
+
+
+def _print_table(headers, rows):
+    w = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]
+    click.echo("  ".join(str(h).ljust(w[i]) for i, h in enumerate(headers)))
+    for r in rows:
+        click.echo("  ".join(str(c).ljust(w[i]) for i, c in enumerate(r)))
+
+
+@main.command("sweep-alpha")
+@click.argument("vehicle", type=click.Path(dir_okay=False))
+@click.option("--cycles", "cycles_text", default="ftp75,us06,udds", show_default=True, help="Comma list of cycle stems or files.")
+@click.option("--alpha", "alpha_text", default="5:85:10", show_default=True, help="start:stop:step or a comma list, degrees.")
+@click.option("--out", "out_dir", default="studies/sweep", show_default=True, help="Output folder.")
+@_study_options
+@_jobs_log
+def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs):
+    """For each α derive its schedule and drive each cycle (the paper's Figure 17)."""
+    from pathlib import Path
+
+    from hdpt.io import atomic, plots
+    from hdpt.study import runner
+
+    vpath = Path(vehicle)
+    runner.load_vehicle(vpath)
+    alphas = runner.parse_alphas(alpha_text)
+    cycles = runner.resolve_cycles(cycles_text, vpath)
+    s = _settings(method, accelerations, hysteresis_mph, min_upshift_mph)
+    out = Path(out_dir)
+    atomic.check_writable(out)
+    bar = Progress("sweep-alpha", delay_s=0.5, unit="tasks")
+    try:
+        res = runner.sweep(vpath, cycles, alphas, s, jobs=jobs or runner.default_jobs(),
+                           log_dir=out / "logs" if write_logs else None, progress=bar)
+    finally:
+        bar.close()
+    runner.write_json(res, out / "sweep.json")
+    runner.write_csv(({"alpha_deg": a, "cycle": c, **{k: res["cycles"][c][k][i] for k in
+                      ("fuel_kg", "fuel_rel", "fuel_l_per_100km", "shift_count", "speed_error_rms_mps", "trace_violation_s")}}
+                      for c in res["cycles"] for i, a in enumerate(alphas)), out / "sweep.csv")
+    png = plots.sweep_figure(res, out / "sweep.png")
+    names = list(res["cycles"])
+    rows = [[f"{a:g}"] + [f"{res['cycles'][c]['fuel_kg'][i]:.3f} ({res['cycles'][c]['fuel_rel'][i]:.3f})" for c in names]
+            for i, a in enumerate(alphas)]
+    rows.append(["best α"] + [f"{res['cycles'][c]['best_alpha_deg']:g}°" for c in names])
+    _print_table(["α (°)"] + [f"{c} fuel kg (rel.)" for c in names], rows)
+    for p in (out / "sweep.json", out / "sweep.csv", png):
+        click.echo(f"wrote {p}")
+
+
+@main.command("compare-schedules")
+@click.argument("vehicle", type=click.Path(dir_okay=False))
+@click.option("--cycles", "cycles_text", default="ftp75,us06,udds", show_default=True, help="Comma list of cycle stems or files.")
+@click.option("--baseline", "baseline_text", default="alpha=40,schedule=baseline_engine_speed", show_default=True,
+              help="alpha=…,schedule=… (a file, a shipped stem or derived)[,name=…]")
+@click.option("--candidate", "candidate_texts", multiple=True, required=True, help="Like --baseline; repeat for more.")
+@click.option("--out", "out_dir", default="studies/compare", show_default=True, help="Output folder.")
+@_study_options
+@_jobs_log
+def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph,
+                      min_upshift_mph, jobs, write_logs):
+    """Compare configurations (α × schedule) against a baseline (the paper's Table 3)."""
+    from pathlib import Path
+
+    from hdpt.io import atomic, plots
+    from hdpt.study import runner
+
+    vpath = Path(vehicle)
+    veh = runner.load_vehicle(vpath)
+    cycles = runner.resolve_cycles(cycles_text, vpath)
+    base = runner.parse_config(baseline_text, veh, vpath)
+    cands = [runner.parse_config(t, veh, vpath) for t in candidate_texts]
+    if len({c.name for c in [base, *cands]}) != 1 + len(cands):
+        from hdpt.errors import UsageError
+
+        raise UsageError("configurations need distinct names (add name=… to tell them apart)")
+    s = _settings(method, accelerations, hysteresis_mph, min_upshift_mph)
+    out = Path(out_dir)
+    atomic.check_writable(out)
+    bar = Progress("compare-schedules", delay_s=0.5, unit="runs")
+    try:
+        res = runner.compare(vpath, cycles, base, cands, s, jobs=jobs or runner.default_jobs(),
+                             log_dir=out / "logs" if write_logs else None, progress=bar)
+    finally:
+        bar.close()
+    runner.write_json(res, out / "compare.json")
+    runner.write_csv(res["rows"], out / "compare.csv")
+    png = plots.compare_figure(res, out / "compare.png")
+    click.echo(f"fuel saving (economy gain) against {base.name}, by cycle:")
+    names = [c.name for c in cands]
+    cyc = list(res["baseline"]["cycles"])
+    rows = []
+    for c in cyc:
+        row = [c, f"{res['baseline']['cycles'][c]['fuel_kg']:.3f} kg"]
+        for n in names:
+            r = next(x for x in res["rows"] if x["cycle"] == c and x["name"] == n)
+            row.append(f"{r['fuel_saving_pct']:.2f} % ({r['fuel_economy_gain_pct']:.2f} %)")
+        rows.append(row)
+    _print_table(["cycle", "baseline fuel"] + names, rows)
+    for p in (out / "compare.json", out / "compare.csv", png):
+        click.echo(f"wrote {p}")
+
+
+@main.command()
+@click.argument("log", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to the log).")
+def plot(log, out_dir):
+    """Figures from a run's MCAP log: speed trace, fuel rate, operating points over BSFC, gear and slip."""
+    from pathlib import Path
+
+    from hdpt.errors import UsageError
+    from hdpt.io import plots
+
+    try:
+        paths = plots.plot_log(Path(log), Path(out_dir) if out_dir else Path(log).parent)
+    except Exception as exc:  # not an MCAP file, or not an hdpt log
+        raise UsageError(f"{log}: cannot plot: {exc}") from None
+    for p in paths:
+        click.echo(f"wrote {p}")

@@ -1,0 +1,293 @@
+"""Study orchestration: derived-schedule cache, a process pool, sweep-alpha and compare-schedules.
+
+Every simulation of a study is independent, so they run in a pool of forked processes
+(``jobs``; 1 = in this process). Results do not depend on the number of jobs: each run is
+deterministic and results are collected in submission order.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable, Iterable
+
+import yaml
+
+from hdpt import _jit_cache
+from hdpt.api import RunInputs, file_sha256, resolve_file, run
+from hdpt.errors import UsageError
+from hdpt.io import atomic
+from hdpt.spec import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
+from hdpt.study.derive import DeriveSettings, Derivation, derive
+
+Progress = Callable[[int, int], None]
+
+
+# ----------------------------------------------------------------------------- argument parsing
+
+def parse_alphas(text: str) -> list[float]:
+    """``5:85:10`` (start:stop:step, stop included), ``40,65`` or ``65``."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if step <= 0:
+                raise UsageError(f"--alpha {text}: the step must be > 0")
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if n < 1:
+                raise UsageError(f"--alpha {text}: stop must not be below start")
+            alphas = [round(start + k * step, 10) for k in range(n)]
+        else:
+            alphas = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--alpha {text!r}: expected start:stop:step, a comma list or one value, in degrees") from None
+    bad = [a for a in alphas if not 0 < a < 90]
+    if not alphas or bad:
+        raise UsageError(f"--alpha {text}: α must lie strictly between 0 and 90 degrees (got {', '.join(f'{a:g}' for a in bad) or 'nothing'})")
+    return alphas
+
+
+def resolve_cycles(text: str, vehicle_path: Path) -> list[Path]:
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    if not names:
+        raise UsageError("--cycles: give at least one cycle")
+    return [resolve_file(n, "cycle", vehicle_path) for n in names]
+
+
+@dataclass(frozen=True)
+class Config:
+    """One configuration of a comparison: a name, α and a schedule (a file, or ``derived``)."""
+
+    name: str
+    alpha_deg: float
+    schedule: str  # "derived" or a resolved path
+
+
+def parse_config(text: str, vehicle: Vehicle, vehicle_path: Path) -> Config:
+    fields = {}
+    for part in text.split(","):
+        if "=" not in part:
+            raise UsageError(f"{text!r}: expected key=value pairs such as alpha=40,schedule=derived")
+        k, v = part.split("=", 1)
+        fields[k.strip()] = v.strip()
+    unknown = set(fields) - {"alpha", "schedule", "name"}
+    if unknown:
+        raise UsageError(f"{text!r}: unknown key {sorted(unknown)[0]!r} (use alpha, schedule, name)")
+    if "schedule" not in fields:
+        raise UsageError(f"{text!r}: schedule= is required (a schedule file, a shipped stem, or derived)")
+    alpha = parse_alphas(fields["alpha"])[0] if "alpha" in fields else vehicle.engine_controller.alpha_deg
+    sched = fields["schedule"]
+    if sched != "derived":
+        p = resolve_file(sched, "schedule", vehicle_path)
+        sched = str(p)
+        load_schedule(p)  # validate now, before any simulation
+    stem = "derived" if sched == "derived" else Path(sched).stem
+    return Config(fields.get("name") or f"a{alpha:g}_{stem}", alpha, sched)
+
+
+# ----------------------------------------------------------------------------- derived-schedule cache
+
+def cache_dir() -> Path:
+    base = os.environ.get("HDPT_CACHE_DIR") or str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hdpt")
+    return Path(base) / "schedules"
+
+
+def cache_key(vehicle_sha: str, alpha: float, settings: DeriveSettings) -> str:
+    blob = json.dumps({"v": vehicle_sha, "a": alpha, "s": asdict(settings), "src": _jit_cache.source_hash()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def schedule_yaml(sched: Schedule) -> str:
+    doc = sched.model_dump(mode="json", exclude_none=True)
+    return "# yaml-language-server: $schema=../schemas/schedule.schema.json\n" + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=110)
+
+
+def write_schedule(sched: Schedule, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = atomic.temp_path(path)
+    try:
+        tmp.write_text(schedule_yaml(sched))
+        atomic.commit(tmp, path)
+    finally:
+        atomic.discard(tmp)
+
+
+def derived_schedule(vehicle_path: Path, alpha: float, settings: DeriveSettings, *, vehicle: Vehicle | None = None,
+                     use_cache: bool = True) -> tuple[Schedule, Derivation | None]:
+    """The derived schedule for (vehicle file, α, settings): from the cache, or derived and cached."""
+    sha = file_sha256(vehicle_path)
+    path = cache_dir() / f"{cache_key(sha, alpha, settings)}.yaml"
+    if use_cache and path.exists():
+        try:
+            return load_schedule(path), None
+        except Exception:  # a damaged cache entry is derived again
+            pass
+    vehicle = vehicle or load_vehicle(vehicle_path)
+    d = derive(vehicle, alpha, settings, vehicle_sha256=sha, vehicle_file=str(vehicle_path))
+    if use_cache:
+        try:
+            write_schedule(d.schedule, path)
+        except OSError:
+            pass  # the cache is an optimisation only
+    return d.schedule, d
+
+
+# ----------------------------------------------------------------------------- the pool
+
+def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> list:
+    """``[fn(x) for x in items]`` in ``jobs`` forked processes, in order, with progress."""
+    jobs = max(1, min(jobs, len(items)))
+    out = []
+    if jobs == 1:
+        for k, it in enumerate(items):
+            out.append(fn(it))
+            if progress:
+                progress(k + 1, len(items))
+        return out
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("fork")) as ex:
+        for k, res in enumerate(ex.map(fn, items)):
+            out.append(res)
+            if progress:
+                progress(k + 1, len(items))
+    return out
+
+
+def default_jobs() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+# ----------------------------------------------------------------------------- tasks (run in workers)
+
+SUMMARY_KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "speed_error_rms_mps", "speed_error_max_mps",
+                "trace_violation_s", "mpg_us")
+
+
+def _run_task(args):
+    """Simulate one (vehicle, cycle, α, schedule) — the schedule given, or derived for α."""
+    vehicle_path, cycle_path, alpha, schedule_ref, settings, log_dir, name = args
+    veh = load_vehicle(vehicle_path)
+    if schedule_ref == "derived":
+        sched, _ = derived_schedule(Path(vehicle_path), alpha, settings, vehicle=veh)
+    else:
+        sched = load_schedule(schedule_ref)
+    cyc = load_cycle(cycle_path)
+    sched_path = Path(schedule_ref) if schedule_ref != "derived" else cache_dir() / f"derived α={alpha:g}"
+    inputs = RunInputs(veh, cyc, sched, Path(vehicle_path), Path(cycle_path), sched_path)
+    out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None)
+    return {k: out.summary[k] for k in SUMMARY_KEYS} | {"schedule": sched.name}
+
+
+def _derive_task(args):
+    vehicle_path, alpha, settings = args
+    derived_schedule(Path(vehicle_path), alpha, settings)
+    return alpha
+
+
+# ----------------------------------------------------------------------------- sweep-alpha
+
+def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings: DeriveSettings, *, jobs: int = 1,
+          log_dir: Path | None = None, progress: Progress | None = None) -> dict:
+    vehicle_path = Path(vehicle_path)
+    veh = load_vehicle(vehicle_path)
+    cyc_names = [load_cycle(c).name for c in cycles]
+    total = len(alphas) * (1 + len(cycles))
+    done = [0]
+
+    def tick(k, n):
+        if progress:
+            progress(done[0] + k, total)
+
+    # derive every α's schedule first (cached), then drive all cycles with them
+    pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in alphas], jobs, tick)
+    done[0] = len(alphas)
+    tasks = [(str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None,
+              f"{veh.name}-{n}-a{a:g}_derived") for a in alphas for c, n in zip(cycles, cyc_names)]
+    results = pool_map(_run_task, tasks, jobs, tick)
+    out = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
+    for ci, name in enumerate(cyc_names):
+        rows = [results[ai * len(cycles) + ci] for ai in range(len(alphas))]
+        fuel = [r["fuel_kg"] for r in rows]
+        worst = max(fuel)
+        best = min(range(len(fuel)), key=lambda k: fuel[k])
+        out["cycles"][name] = {
+            "fuel_kg": fuel,
+            "fuel_rel": [f / worst for f in fuel],
+            "best_alpha_deg": alphas[best],
+            "fuel_l_per_100km": [r["fuel_l_per_100km"] for r in rows],
+            "shift_count": [r["shift_count"] for r in rows],
+            "speed_error_rms_mps": [r["speed_error_rms_mps"] for r in rows],
+            "trace_violation_s": [r["trace_violation_s"] for r in rows],
+            "distance_km": [r["distance_km"] for r in rows],
+        }
+    return out
+
+
+# ----------------------------------------------------------------------------- compare-schedules
+
+def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates: list[Config], settings: DeriveSettings, *,
+            jobs: int = 1, log_dir: Path | None = None, progress: Progress | None = None) -> dict:
+    vehicle_path = Path(vehicle_path)
+    veh = load_vehicle(vehicle_path)
+    cyc_names = [load_cycle(c).name for c in cycles]
+    configs = [baseline, *candidates]
+    derived_alphas = sorted({c.alpha_deg for c in configs if c.schedule == "derived"})
+    pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in derived_alphas], jobs)
+    tasks = [(str(vehicle_path), str(c), cfg.alpha_deg, cfg.schedule, settings, str(log_dir) if log_dir else None,
+              f"{veh.name}-{n}-{cfg.name}") for cfg in configs for c, n in zip(cycles, cyc_names)]
+    results = pool_map(_run_task, tasks, jobs, progress)
+    by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
+    base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
+    out = {
+        "vehicle": veh.name,
+        "baseline": {"name": baseline.name, "alpha_deg": baseline.alpha_deg, "schedule": _sched_label(baseline),
+                     "cycles": {n: {k: base_rows[n][k] for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count",
+                                                                  "speed_error_rms_mps")} for n in cyc_names}},
+        "rows": [],
+    }
+    for cfg in candidates:
+        for n in cyc_names:
+            r, b = by[(cfg.name, n)], base_rows[n]
+            out["rows"].append({
+                "cycle": n, "name": cfg.name, "alpha_deg": cfg.alpha_deg, "schedule": _sched_label(cfg),
+                "fuel_kg": r["fuel_kg"], "fuel_l_per_100km": r["fuel_l_per_100km"],
+                "fuel_saving_pct": 100.0 * (1.0 - r["fuel_kg"] / b["fuel_kg"]),
+                "fuel_economy_gain_pct": 100.0 * ((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0),
+                "shift_count": r["shift_count"], "speed_error_rms_mps": r["speed_error_rms_mps"],
+            })
+    return out
+
+
+def _sched_label(cfg: Config) -> str:
+    return "derived" if cfg.schedule == "derived" else Path(cfg.schedule).stem
+
+
+def write_json(obj: dict, path: Path) -> None:
+    tmp = atomic.temp_path(path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+        atomic.commit(tmp, path)
+    finally:
+        atomic.discard(tmp)
+
+
+def write_csv(rows: Iterable[dict], path: Path) -> None:
+    import csv
+
+    rows = list(rows)
+    tmp = atomic.temp_path(path)
+    try:
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        atomic.commit(tmp, path)
+    finally:
+        atomic.discard(tmp)
