@@ -68,6 +68,7 @@ def engine_params(v: Vehicle) -> EngineParams:
         lhv_jpkg=float(e.fuel_lhv_mj_per_kg * 1e6),
         fm_tol_spd_radps=float(FUEL_MAP_TOL_RPM * RPM),
         fm_tol_trq_nm=float(FUEL_MAP_TOL_TRQ_FRAC * tq[-1]),
+        lag_on_decrease=int(e.torque_lag_on_decrease),
     )
 
 

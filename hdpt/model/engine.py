@@ -23,6 +23,7 @@ EngineParams = namedtuple(
         "lhv_jpkg",
         "fm_tol_spd_radps",  # a point counts as outside the map only beyond these margins
         "fm_tol_trq_nm",
+        "lag_on_decrease",  # 1: eq 29 also slows torque decreases
     ],
 )
 
@@ -36,6 +37,14 @@ def curves(spd_axis, trq_full, trq_motor, tau, spd_radps, hint):
     """
     i, f = segment_hint(spd_axis, spd_radps, hint)
     return at(trq_full, i, f), at(trq_motor, i, f), at(tau, i, f), i
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def torque_step(trq_nm, trq_cmd_nm, tau_s, dt_s, lag_on_decrease):
+    """Actual torque after one step of eq 29: τ·dT/dt = T_c − T, for rises (and falls if asked)."""
+    if trq_cmd_nm < trq_nm and lag_on_decrease == 0:
+        return trq_cmd_nm
+    return trq_nm + (trq_cmd_nm - trq_nm) * dt_s / tau_s
 
 
 @njit(cache=True, _nrt=False, inline="always")

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from hdpt.model.driver import pedals
-from hdpt.model.engine import curves, fuel_rate
+from hdpt.model.engine import curves, fuel_rate, torque_step
 from hdpt.model.engine_control import torque_command
 from hdpt.model.gearbox import (
     capacity_in_nm,
@@ -202,7 +202,9 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, scratch):
         t_e = x[X_TE]
         if t_gov > 0.0 and t_e < t_gov:
             t_e = t_gov
-        fuel_cut = t_cmd <= t_mot and w_e > eng.spd_idle_radps
+        # fuel follows the actual torque: cut when it is at (or below) motoring above idle; with
+        # the default immediate torque decrease this is exactly "the command is at motoring"
+        fuel_cut = t_e <= t_mot and w_e > eng.spd_idle_radps
         mdot = 0.0
         outside = False
         if not fuel_cut:
@@ -339,7 +341,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, scratch):
         else:
             w_e_new = w_e + (t_e - t_p) / je * dt
         w_e_mid = 0.5 * (w_e + w_e_new)
-        t_e_new = t_e + (t_cmd - t_e) * dt / tau
+        t_e_new = torque_step(t_e, t_cmd, tau, dt, eng.lag_on_decrease)
         if t_e_new > t_full:
             t_e_new = t_full
         if t_e_new < t_mot:

@@ -127,6 +127,11 @@ class Engine(Spec):
     full_load: SpeedTorqueCurve = Field(..., description="Full-load (peak) torque curve; must fall to 0 N·m at high idle")
     motoring: SpeedTorqueCurve | None = Field(None, description="Motoring (zero-fuel) torque curve, <= 0 N·m; absent = 0 (paper eq 28)")
     torque_time_constant: TimeConstantCurve = Field(..., description="Torque lag time constant over speed (eq 29)")
+    torque_lag_on_decrease: bool = Field(
+        False,
+        description="[extension] Apply eq 29's lag also when the torque falls (the paper's literal model). Default: the "
+        "lag limits torque rises (boost build-up) and a lower command acts at once (injection cut)",
+    )
     fuel_map: FuelMap = Field(..., description="Steady-state fuel map")
     fuel_density_kg_per_l: float = Field(0.832, gt=0.5, lt=1.2, description="Fuel density, kg/L (diesel 0.832)")
     fuel_lhv_mj_per_kg: float = Field(42.7, gt=10, lt=130, description="Fuel lower heating value, MJ/kg")
