@@ -97,9 +97,10 @@ def output_stem(inputs: RunInputs) -> str:
 
 def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
         out_dir: str | Path | None = None, write_log: bool = True, name: str | None = None,
-        progress: Callable[[float, float], None] | None = None) -> RunOutput:
+        progress: Callable[[float, float], None] | None = None, strict: bool = False) -> RunOutput:
     """Simulate one vehicle × cycle × schedule. With ``out_dir``, write the summary JSON and (unless
-    ``write_log`` is False) the MCAP log there, each complete or not at all."""
+    ``write_log`` is False) the MCAP log there, each complete or not at all. ``strict`` makes leaving
+    the fuel map's grid a fault instead of a clamp that is reported in the summary."""
     veh = inputs.vehicle
     alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
     if dt_s <= 0 or dt_s > 0.1:
@@ -108,7 +109,8 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
         raise UsageError("log rate must be >= 0 Hz")
     t0 = time.perf_counter()
     compiled = compile_run(veh, inputs.cycle, inputs.schedule, dt_s=dt_s, log_rate_hz=log_rate_hz if write_log else 0.0,
-                           alpha_deg=alpha, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path))
+                           alpha_deg=alpha, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path),
+                           strict=strict)
     timings = {"compile_s": time.perf_counter() - t0}
     stem = name or output_stem(inputs)
     mcap_final = summary_final = None

@@ -70,7 +70,8 @@ def main() -> None:
 @click.option("--out", "out_dir", default="runs", show_default=True, help="Output directory.")
 @click.option("--no-log", is_flag=True, help="Write only the summary, no MCAP log.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json):
+@click.option("--strict", is_flag=True, help="Stop with an error when the engine leaves the fuel map's grid.")
+def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
@@ -79,7 +80,7 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
         out = api.run(inputs, alpha_deg=alpha_deg, dt_s=dt_ms / 1e3, log_rate_hz=log_rate_hz, out_dir=out_dir,
-                      write_log=not no_log, progress=bar)
+                      write_log=not no_log, progress=bar, strict=strict)
     finally:
         bar.close()
     if as_json:
@@ -275,3 +276,33 @@ def plot(log, out_dir):
         raise UsageError(f"{log}: cannot plot: {exc}") from None
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--kind", type=click.Choice(["vehicle", "cycle", "schedule"]), help="File kind (default: detected from the keys).")
+def validate(files, kind):
+    """Check vehicle, cycle and schedule files without simulating; list every problem."""
+    from hdpt.spec.validate import validate_file
+
+    bad = 0
+    for f in files:
+        k, problems = validate_file(f, kind)
+        if problems:
+            bad += 1
+            for p in problems:
+                click.echo(p, err=True)
+        else:
+            click.echo(f"{f}: ok ({k})")
+    if bad:
+        click.echo(f"{bad} of {len(files)} file(s) have problems", err=True)
+        sys.exit(2)
+
+
+@main.command()
+@click.argument("kind", type=click.Choice(["vehicle", "cycle", "schedule"]))
+def schema(kind):
+    """Print the JSON Schema of a file kind (the files in schemas/ are these)."""
+    from hdpt.spec.validate import json_schema_text
+
+    click.echo(json_schema_text(kind), nl=False)

@@ -307,7 +307,8 @@ class Compiled:
 
 
 def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
-                alpha_deg: float | None = None, schedule_file: str = "", vehicle_file: str = "") -> Compiled:
+                alpha_deg: float | None = None, schedule_file: str = "", vehicle_file: str = "",
+                strict: bool = False) -> Compiled:
     if alpha_deg is not None:
         if not 0 < alpha_deg < 90:
             raise ConfigError(vehicle_file, [("engine_controller.alpha_deg", None, f"α = {alpha_deg:g}° is outside 0 < α < 90")])
@@ -339,6 +340,7 @@ def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: flo
         t0_s=float(t[0]),
         log_every=int(log_every),
         lockup_enabled=int(vehicle.torque_converter.lockup is not None),
+        strict_map=int(strict),
     )
     n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
     return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))

@@ -37,6 +37,7 @@ SimParams = namedtuple(
         "cyc_t_s", "cyc_v_mps", "cyc_grade", "cyc_sin", "cyc_cos",
         "env_t0_s", "env_dt_s", "env_lo_mps", "env_hi_mps",  # ±2 mph / ±1 s trace tolerance band
         "dt_s", "t0_s", "log_every", "lockup_enabled",
+        "strict_map",  # 1: leaving the fuel map's grid is a fault, not a reported clamp
     ],
 )
 
@@ -62,7 +63,7 @@ EV_SHIFT_START, EV_SHIFT_END, EV_LOCKUP_ON, EV_LOCKUP_OFF, EV_BREAKAWAY, EV_MAP_
 EV_COLS = 4  # time, code, a, b
 
 # --- status codes
-OK, FAULT_NAN, FAULT_STALL, FAULT_UNSTABLE = 0, 1, 2, 3
+OK, FAULT_NAN, FAULT_STALL, FAULT_UNSTABLE, FAULT_MAP = 0, 1, 2, 3, 4
 
 LOG_FIELDS = (
     "time_s",
@@ -410,6 +411,9 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, scratch):
                 acc[A_OUT_T] = t_e
             if s[S_OUTSIDE] == 0:
                 _event(ev, s, t, EV_MAP_OUT, w_e, t_e)
+            if P.strict_map == 1:
+                s[S_FAULT_STEP] = k
+                return FAULT_MAP
         s[S_OUTSIDE] = 1 if outside else 0
         acc[A_TGEAR0 + gear] += dt
         x[X_TGEAR] += dt

@@ -141,5 +141,6 @@ def fault(c: Compiled, status: int, k: int, x: np.ndarray, s: np.ndarray) -> Sim
         K.FAULT_NAN: ("nan", "a state became NaN or infinite"),
         K.FAULT_STALL: ("engine_stall", f"engine speed fell below the stall speed {c.params.eng.spd_stall_radps * 30 / math.pi:.0f} rpm"),
         K.FAULT_UNSTABLE: ("unstable", "a speed ran away beyond physical limits (unstable step or parameters)"),
+        K.FAULT_MAP: ("fuel_map_outside", "the operating point left the fuel map's grid (--strict)"),
     }[status]
     return SimulationFault(kind, t, state_dict(x, s), detail)

@@ -64,11 +64,22 @@ def read_csv_columns(path: Path) -> dict[str, list[float]]:
     return cols
 
 
+def _columns_optional_in_schema(schema: dict) -> None:
+    """In the published JSON Schema the columns are optional: they may come from ``csv:`` instead."""
+    cols = [k for k in schema.get("required", []) if k not in ("schema_version", "name", "capacity_form")]
+    schema["required"] = [k for k in schema.get("required", []) if k not in cols]
+    if not schema["required"]:
+        del schema["required"]
+
+
 class CsvBacked(Spec):
     """A table whose columns are given inline, or read from ``csv:`` (a file next to the YAML).
 
     The CSV's header names must be the column keys of the table; other CSV columns are ignored.
     """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              json_schema_extra=_columns_optional_in_schema)
 
     @model_validator(mode="before")
     @classmethod

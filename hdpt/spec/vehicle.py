@@ -7,9 +7,18 @@ from typing import Literal
 
 from pathlib import Path
 
-from pydantic import Field, ValidationInfo, model_validator
+from pydantic import ConfigDict, Field, ValidationInfo, model_validator
 
-from hdpt.spec.base import SCHEMA_VERSION, CsvBacked, Spec, at_key, read_csv_columns, same_length, strictly_increasing
+from hdpt.spec.base import (
+    SCHEMA_VERSION,
+    CsvBacked,
+    Spec,
+    _columns_optional_in_schema,
+    at_key,
+    read_csv_columns,
+    same_length,
+    strictly_increasing,
+)
 
 # ----------------------------------------------------------------------------- engine
 
@@ -56,6 +65,9 @@ class FuelMap(Spec):
     the grid is read from a long-format CSV next to the YAML (columns speed_rpm, torque_nm and
     fuel_g_per_s, one row per grid point, every speed × torque combination present).
     """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              json_schema_extra=_columns_optional_in_schema)
 
     csv: str | None = Field(None, description="Long-format CSV (speed_rpm, torque_nm, fuel_g_per_s) holding the grid")
     source: str = Field("", description="Where the numbers come from and how they were scaled")

@@ -1,0 +1,63 @@
+"""Golden results: the summary of every shipped vehicle × cycle × schedule, compared with tolerance.
+
+A change that moves any result fails here. If the move is intended, regenerate the files with
+
+    HDPT_UPDATE_GOLDEN=1 python -m pytest tests/regression
+
+and add a CHANGELOG.md entry saying what moved and why.
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import pytest
+
+from hdpt.api import load_inputs, run
+from tests.conftest import CYCLES, SCHEDULES, VEHICLES
+
+GOLDEN = Path(__file__).parent / "golden"
+UPDATE = os.environ.get("HDPT_UPDATE_GOLDEN") == "1"
+RTOL = 1e-6  # the kernel is deterministic; this allows only round-off across platforms
+KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "target_distance_km", "shift_count", "time_in_gear_s",
+        "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s", "fuel_map_outside_s", "avg_bsfc_g_per_kwh",
+        "energy_audit")
+ENERGY_ABS_J = 1e-3  # energy terms near zero (grade on flat cycles, the residual) compared absolutely
+
+CASES = [(v, c, s) for v in VEHICLES for c in CYCLES for s in SCHEDULES]
+
+
+def _select(summary: dict) -> dict:
+    out = {k: summary[k] for k in KEYS}
+    out["energy_audit"] = {k: v for k, v in summary["energy_audit"].items() if k not in ("residual_j", "residual_frac")}
+    return out
+
+
+def _close(a, b, path=""):
+    if isinstance(a, dict):
+        assert set(a) == set(b), f"{path}: keys differ"
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, int) and not isinstance(a, bool):
+        assert a == b, f"{path}: {a} != {b}"
+    else:
+        tol = max(RTOL * max(abs(a), abs(b)), ENERGY_ABS_J if path.startswith(".energy_audit") else 1e-12)
+        assert math.isclose(a, b, rel_tol=0, abs_tol=tol), f"{path}: {a!r} != golden {b!r}"
+
+
+@pytest.mark.parametrize("vehicle, cycle, schedule", CASES, ids=[f"{v.stem}-{c.stem}-{s.stem}" for v, c, s in CASES])
+def test_golden_summary(vehicle, cycle, schedule):
+    out = run(load_inputs(vehicle, cycle=cycle, schedule=schedule), write_log=False)
+    got = _select(out.summary)
+    path = GOLDEN / f"{vehicle.stem}-{cycle.stem}-{schedule.stem}.json"
+    if UPDATE:
+        path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+        return
+    assert path.exists(), f"no golden file {path.name}: run with HDPT_UPDATE_GOLDEN=1 and add a CHANGELOG entry"
+    _close(got, json.loads(path.read_text()))
+
+
+def test_no_stale_golden_files():
+    expected = {f"{v.stem}-{c.stem}-{s.stem}.json" for v, c, s in CASES}
+    assert {p.name for p in GOLDEN.glob("*.json")} <= expected
