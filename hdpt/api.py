@@ -19,13 +19,16 @@ import numpy as np
 
 from hdpt import __version__
 from hdpt.compile import compile_run
-from hdpt.errors import SimulationFault, UsageError
+from hdpt.errors import Interrupted, OutputError, SimulationFault, UsageError
 from hdpt.io import atomic
 from hdpt.io.mcap_log import FATAL, INFO, WARNING, RunLog, flatten
 from hdpt.sim import kernel as K
 from hdpt.sim.run import SimResult, simulate
 from hdpt.spec import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.summary import summarize
+
+
+LOG_BYTES_PER_ROW = 265  # measured: 24.6 MB for FTP-75's 93,700 rows at 50 Hz (zstd)
 
 
 @dataclass(frozen=True)
@@ -119,7 +122,8 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
     stream = None
     if out_dir is not None:
         out = Path(out_dir)
-        atomic.check_writable(out)
+        rows = compiled.n_steps // compiled.params.log_every + 1 if write_log else 0
+        atomic.check_writable(out, needed_bytes=int(rows * LOG_BYTES_PER_ROW * 1.2) + 1_000_000)
         summary_final = out / f"{stem}.summary.json"
         if write_log:
             mcap_final = out / f"{stem}.mcap"
@@ -152,8 +156,20 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
         else:
             attach = None
         t1 = time.perf_counter()
+        reached = [0.0]
+
+        def track(done_s, total_s):
+            reached[0] = done_s
+            if progress is not None:
+                progress(done_s, total_s)
+
         try:
-            res = simulate(compiled, sink=sink, progress=progress, on_start=attach)
+            res = simulate(compiled, sink=sink, progress=track, on_start=attach)
+        except KeyboardInterrupt:
+            raise Interrupted(f"interrupted after {reached[0]:.0f} of {compiled.n_steps * dt_s:.0f} s simulated; "
+                              "nothing was written under a final name") from None
+        except OSError as exc:
+            raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
         except SimulationFault as fault:
             if log is not None:
                 log.event(fault.time_s, FATAL, str(fault), "hdpt")
@@ -169,21 +185,24 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
                             density_kg_per_l=veh.engine.fuel_density_kg_per_l)
         summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path),
                              "schedule": str(inputs.schedule_path)}
-        if log is not None:
-            log.event(compiled.params.t0_s + res.duration_s, INFO,
-                      f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
-            log.finish(flatten({k: v for k, v in summary.items() if k != "inputs"}))
-            stream.close()
-            stream = None
-        if summary_final is not None:
-            tmp = atomic.temp_path(summary_final)
-            tmp_paths.append(tmp)
-            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-            atomic.commit(tmp, summary_final)
-            tmp_paths.remove(tmp)
-        if mcap_final is not None:
-            atomic.commit(tmp_paths[0], mcap_final)
-            tmp_paths.clear()
+        try:
+            if log is not None:
+                log.event(compiled.params.t0_s + res.duration_s, INFO,
+                          f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
+                log.finish(flatten({k: v for k, v in summary.items() if k != "inputs"}))
+                stream.close()
+                stream = None
+            if summary_final is not None:
+                tmp = atomic.temp_path(summary_final)
+                tmp_paths.append(tmp)
+                tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+            # both complete: rename the log first, then the summary, so a summary implies its log
+            if mcap_final is not None:
+                atomic.commit(tmp_paths.pop(0), mcap_final)
+            if summary_final is not None:
+                atomic.commit(tmp_paths.pop(0), summary_final)
+        except OSError as exc:
+            raise OutputError(f"cannot write the outputs in {out_dir}: {exc.strerror or exc}") from None
         timings["total_s"] = time.perf_counter() - t0
         return RunOutput(summary, res, mcap_final, summary_final, timings)
     finally:

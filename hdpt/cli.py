@@ -49,7 +49,7 @@ class Main(click.Group):
             if log_path:
                 click.echo(f"the log up to the fault is in {log_path}", err=True)
             ctx.exit(exc.exit_code)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # outside a simulation (loading, writing study files)
             click.echo("\ninterrupted: no partial output was left under a final name", err=True)
             ctx.exit(130)
 

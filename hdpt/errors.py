@@ -52,3 +52,15 @@ class SimulationFault(HdptError):
             msg += f": {detail}"
         msg += f" (state: {state_txt})"
         super().__init__(msg)
+
+
+class OutputError(HdptError):
+    """The output cannot be written (read-only or full disk); nothing is left under a final name."""
+
+    exit_code = 2
+
+
+class Interrupted(HdptError):
+    """Ctrl-C: says what had finished; nothing half-written is left under a final name."""
+
+    exit_code = 130

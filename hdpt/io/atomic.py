@@ -6,23 +6,32 @@ import os
 import tempfile
 from pathlib import Path
 
-from hdpt.errors import UsageError
+import shutil
+
+from hdpt.errors import OutputError
 
 
-def check_writable(out_dir: Path) -> None:
-    """Fail before simulating if the output directory cannot be created or written."""
+def check_writable(out_dir: Path, needed_bytes: int = 0) -> None:
+    """Fail before simulating if the output directory cannot be created, written, or holds too little space."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"output path {out_dir} exists and is not a directory") from None
     except OSError as exc:
-        raise UsageError(f"cannot create output directory {out_dir}: {exc.strerror or exc}") from None
+        raise OutputError(f"cannot create output directory {out_dir}: {exc.strerror or exc}") from None
     if not out_dir.is_dir():
-        raise UsageError(f"output path {out_dir} exists and is not a directory")
+        raise OutputError(f"output path {out_dir} exists and is not a directory")
     try:
         fd, probe = tempfile.mkstemp(prefix=".hdpt-probe-", dir=out_dir)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise UsageError(f"output directory {out_dir} is not writable: {exc.strerror or exc}") from None
+        raise OutputError(f"output directory {out_dir} is not writable: {exc.strerror or exc}") from None
+    if needed_bytes:
+        free = shutil.disk_usage(out_dir).free
+        if free < needed_bytes:
+            raise OutputError(f"output directory {out_dir} has {free / 1e6:.0f} MB free; this run needs about "
+                              f"{needed_bytes / 1e6:.0f} MB (lower --log-rate-hz or use --no-log)")
 
 
 def temp_path(final: Path) -> Path:

@@ -21,7 +21,7 @@ import yaml
 
 from hdpt import _jit_cache
 from hdpt.api import RunInputs, file_sha256, resolve_file, run
-from hdpt.errors import UsageError
+from hdpt.errors import Interrupted, UsageError
 from hdpt.io import atomic
 from hdpt.spec import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.study.derive import DeriveSettings, Derivation, derive
@@ -145,19 +145,26 @@ def derived_schedule(vehicle_path: Path, alpha: float, settings: DeriveSettings,
 def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> list:
     """``[fn(x) for x in items]`` in ``jobs`` forked processes, in order, with progress."""
     jobs = max(1, min(jobs, len(items)))
-    out = []
-    if jobs == 1:
-        for k, it in enumerate(items):
-            out.append(fn(it))
-            if progress:
-                progress(k + 1, len(items))
+    out: list = []
+    try:
+        if jobs == 1:
+            for k, it in enumerate(items):
+                out.append(fn(it))
+                if progress:
+                    progress(k + 1, len(items))
+            return out
+        ex = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("fork"))
+        try:
+            for k, res in enumerate(ex.map(fn, items)):
+                out.append(res)
+                if progress:
+                    progress(k + 1, len(items))
+        finally:
+            ex.shutdown(wait=True, cancel_futures=True)
         return out
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("fork")) as ex:
-        for k, res in enumerate(ex.map(fn, items)):
-            out.append(res)
-            if progress:
-                progress(k + 1, len(items))
-    return out
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
+                          "no study file was written (logs of finished runs, if asked for, are complete)") from None
 
 
 def default_jobs() -> int:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import os
 import shutil
 from pathlib import Path
@@ -14,6 +15,7 @@ from mcap.reader import make_reader
 
 from hdpt.api import run
 from hdpt.cli import main
+from hdpt.errors import Interrupted
 from hdpt.sim import kernel as K
 from tests.conftest import HD16T, ROOT, inputs_with, make_cycle
 
@@ -115,7 +117,7 @@ def test_interrupt_leaves_no_files(tmp_path):
     def stop(done, total):
         raise KeyboardInterrupt
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Interrupted, match="interrupted after 100 of 1874 s simulated"):
         run(inputs_with(), out_dir=tmp_path, progress=stop)
     assert list(tmp_path.iterdir()) == []
 
@@ -171,3 +173,68 @@ def test_independent_checker_accepts_the_log(tmp_path):
                          capture_output=True, text=True)
     report = json.loads(res.stdout)
     assert res.returncode == 0 and report["ok"] and report["errors"] == [], report["errors"]
+
+
+def test_interrupt_reports_progress_through_the_cli(tmp_path, monkeypatch):
+    import hdpt.sim.run as simrun
+
+    calls = {"n": 0}
+    real = simrun.K.run_segment
+
+    def interrupting(*args):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(simrun.K, "run_segment", interrupting)
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path)])
+    assert r.exit_code == 130
+    assert "interrupted after 200 of 1874 s simulated" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, monkeypatch):
+    import hdpt.sim.run as simrun
+
+    monkeypatch.setattr(simrun, "simulate", lambda *a, **k: pytest.fail("simulated although the output is unusable"))
+    (tmp_path / "file").write_text("x")
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "file" / "sub")])
+    assert r.exit_code == 2 and "cannot create output directory" in r.stderr
+
+
+def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch):
+    import tempfile as tf
+
+    import hdpt.io.atomic as atomic
+
+    def deny(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", deny)
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "ro")])
+    assert r.exit_code == 2 and "is not writable: Permission denied" in r.stderr
+
+
+def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch):
+    import collections
+
+    import hdpt.io.atomic as atomic
+
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(atomic.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 5_000_000, 5_000_000))
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path)])
+    assert r.exit_code == 2 and re.search(r"5 MB free; this run needs about \d+ MB", r.stderr)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_disk_full_while_writing_leaves_no_files(tmp_path, monkeypatch):
+    import hdpt.io.mcap_log as ml
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ml.FastWriter, "add_records", full)
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", str(SHORT), "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "No space left on device" in r.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -138,3 +138,17 @@ def test_plot_command_writes_four_figures(tmp_path):
     bad.write_bytes(b"not an mcap file")
     r = CliRunner().invoke(main, ["plot", str(bad)])
     assert r.exit_code == 2 and "cannot plot" in r.stderr
+
+
+def _stop_on_second(x):
+    if x == 2:
+        raise KeyboardInterrupt
+    return x
+
+
+def test_study_interruption_reports_what_finished():
+    from hdpt.errors import Interrupted
+    from hdpt.study.runner import pool_map
+
+    with pytest.raises(Interrupted, match="1 of 3 simulations of this stage had finished"):
+        pool_map(_stop_on_second, [1, 2, 3], jobs=1)
