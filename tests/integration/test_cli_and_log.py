@@ -238,3 +238,16 @@ def test_disk_full_while_writing_leaves_no_files(tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", str(SHORT), "--out", str(tmp_path)])
     assert r.exit_code == 2 and "No space left on device" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_fuel_map_excursion_is_reported_and_strict_makes_it_an_error(tmp_path):
+    r = invoke("run", HD16T, "--out", tmp_path / "a", "--json")
+    s = json.loads(r.stdout)
+    assert s["fuel_map_outside_s"] > 0  # the idle governor dips below the map's 600 rpm row at launches
+    assert s["fuel_map_worst_point"]["speed_rpm"] < 590
+    with (tmp_path / "a" / "hd16t-ftp75-baseline_engine_speed.mcap").open("rb") as fh:
+        msgs = [json.loads(m.data)["message"] for _, _, m in make_reader(fh).iter_messages(topics=["/events"])]
+    assert any("outside the fuel map" in m for m in msgs)
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--strict", "--out", str(tmp_path / "b")])
+    assert r.exit_code == 3 and "fuel_map_outside" in r.stderr and "spd_engine_rpm=" in r.stderr
+    assert [p.name for p in (tmp_path / "b").iterdir()] == ["hd16t-ftp75-baseline_engine_speed.fault.mcap"]
