@@ -27,12 +27,6 @@ def at(values, i, f):
     return values[i] + f * (values[i + 1] - values[i])
 
 
-@njit(cache=True, _nrt=False)
-def interp1(axis, values, xq):
-    i, f = segment(axis, xq)
-    return at(values, i, f)
-
-
 @njit(cache=True, _nrt=False, inline="always")
 def segment_hint(axis, xq, hint):
     """Like ``segment`` but starts from a previous index: O(1) for monotone time queries."""
