@@ -99,12 +99,12 @@ def test_zero_target_speed_gives_zero_distance(vehicle, duration):
 # ----------------------------------------------------------------------------- fuzzing the YAML
 
 SHORT_CYCLE = ROOT / "cycles" / "nycc.yaml"
-TEXT = HD16T.read_text().splitlines(keepends=True)
+SCHEDULE = ROOT / "schedules" / "baseline_engine_speed.yaml"
 JUNK = ["", "  ", "-", ":", "[", "]", "{", "}", "'", '"', "!!", "&a", "*a", "1e999", "nan", "-1", "0", "yes", "~", "\t", "é"]
 
 
-def mutate(rng: random.Random) -> str:
-    lines = list(TEXT)
+def mutate(rng: random.Random, text: str) -> str:
+    lines = text.splitlines(keepends=True)
     for _ in range(rng.randint(1, 3)):
         i = rng.randrange(len(lines))
         op = rng.randrange(5)
@@ -130,13 +130,21 @@ def mutate(rng: random.Random) -> str:
     return "".join(lines)
 
 
-@pytest.mark.parametrize("seed", range(40))
-def test_fuzzed_vehicle_file_gives_a_run_or_a_clean_error(tmp_path, seed):
+FUZZED = [("vehicle", HD16T, 40), ("schedule", ROOT / "schedules" / "hd16t_speed_throttle.yaml", 15),
+          ("schedule", SCHEDULE, 10), ("cycle", SHORT_CYCLE, 15)]
+CASES = [(kind, path, seed) for kind, path, n in FUZZED for seed in range(n)]
+
+
+@pytest.mark.parametrize("kind, path, seed", CASES, ids=[f"{p.stem}-{s}" for _, p, s in CASES])
+def test_fuzzed_file_gives_a_run_or_a_clean_error(tmp_path, kind, path, seed):
     (tmp_path / "vehicles").mkdir()
-    p = tmp_path / "vehicles" / "fuzz.yaml"
-    p.write_text(mutate(random.Random(seed)), encoding="utf-8")
-    r = CliRunner().invoke(main, ["run", str(p), "--cycle", str(SHORT_CYCLE), "--schedule",
-                                  str(ROOT / "schedules/baseline_engine_speed.yaml"), "--no-log", "--out", str(tmp_path / "o")])
+    target = tmp_path / f"fuzz_{kind}.yaml"
+    target.write_text(mutate(random.Random(seed), path.read_text()), encoding="utf-8")
+    if kind == "cycle":
+        (tmp_path / "nycc.csv").write_text((ROOT / "cycles" / "nycc.csv").read_text())
+    files = {"vehicle": HD16T, "cycle": SHORT_CYCLE, "schedule": SCHEDULE, kind: target}
+    r = CliRunner().invoke(main, ["run", str(files["vehicle"]), "--cycle", str(files["cycle"]), "--schedule",
+                                  str(files["schedule"]), "--no-log", "--out", str(tmp_path / "o")])
     # a valid run (0), bad input (2) or a reported numerical fault (3) — never a traceback
     assert r.exit_code in (0, 2, 3), r.output
     assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
