@@ -129,32 +129,17 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
             mcap_final = out / f"{stem}.mcap"
     try:
         sink = None
-        written_events = [0]
         if mcap_final is not None:
             tmp = atomic.temp_path(mcap_final)
             tmp_paths.append(tmp)
             stream = tmp.open("wb")
-            start_ns = time.time_ns()
-            log = RunLog(stream, start_ns=start_ns, clutches=compiled.clutch_names,
+            log = RunLog(stream, start_ns=time.time_ns(), clutches=compiled.clutch_names,
                          config=_config_docs(inputs, alpha), run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
             log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {dt_s * 1e3:g} ms")
-            ev_holder: dict = {}
 
-            def sink(rows: np.ndarray) -> None:
-                # events are read from the kernel's buffer after each segment
-                ev = ev_holder.get("ev")
-                new = []
-                if ev is not None:
-                    n = ev_holder["n"]()
-                    new = describe_events(ev[written_events[0]:n])
-                    written_events[0] = n
-                log.write_rows(rows, new)
+            def sink(rows: np.ndarray, events: np.ndarray) -> None:
+                log.write_rows(rows, describe_events(events))
 
-            def attach(ev, count):
-                ev_holder["ev"] = ev
-                ev_holder["n"] = count
-        else:
-            attach = None
         t1 = time.perf_counter()
         reached = [0.0]
 
@@ -164,7 +149,7 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
                 progress(done_s, total_s)
 
         try:
-            res = simulate(compiled, sink=sink, progress=track, on_start=attach)
+            res = simulate(compiled, sink=sink, progress=track)
         except KeyboardInterrupt:
             raise Interrupted(f"interrupted after {reached[0]:.0f} of {compiled.n_steps * dt_s:.0f} s simulated; "
                               "nothing was written under a final name") from None

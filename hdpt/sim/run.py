@@ -76,16 +76,16 @@ def n_log_rows(k0: int, k1: int, every: int) -> int:
     return 0 if first >= k1 else (k1 - 1 - first) // every + 1
 
 
-LogSink = Callable[[np.ndarray], None]
+LogSink = Callable[[np.ndarray, np.ndarray], None]  # (log rows, events since the last call)
 Progress = Callable[[float, float], None]
 
 
-def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None,
-             on_start: Callable[[np.ndarray, Callable[[], int]], None] | None = None) -> SimResult:
-    """Run the whole cycle. Log rows go to ``sink`` per segment, else are kept in memory.
+def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None) -> SimResult:
+    """Run the whole cycle in segments.
 
-    ``on_start(events, count)`` receives the kernel's event buffer and a function returning how
-    many events it holds, so a sink can stream the events of each segment with its rows.
+    After each segment ``sink(rows, events)`` receives its log rows and the kernel events
+    (time, code, a, b) raised in it, so a writer can stream both; without a sink the rows are kept
+    in memory (``SimResult.log``). On a fault the rows up to the fault are delivered first.
     """
     check_step(c)
     P = c.params
@@ -93,10 +93,19 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
     x0 = x.copy()
     ev = np.zeros((EVENT_CAPACITY, K.EV_COLS))
     ncols = K.L_CL0 + K.L_PER_CL * len(c.clutch_names)
-    kept: list[np.ndarray] = []
     scratch = np.zeros((2, len(c.clutch_names)))
-    if on_start is not None:
-        on_start(ev, lambda: int(s[K.S_NEV]))
+    kept: list[np.ndarray] = []
+    ev_done = 0
+
+    def deliver(rows: np.ndarray) -> None:
+        nonlocal ev_done
+        n = int(s[K.S_NEV])
+        if sink is not None:
+            sink(rows, ev[ev_done:n])
+        else:
+            kept.append(rows)
+        ev_done = n
+
     total = c.n_steps * P.dt_s
     for k0 in range(0, c.n_steps, SEGMENT_STEPS):
         k1 = min(k0 + SEGMENT_STEPS, c.n_steps)
@@ -104,17 +113,9 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
         status = K.run_segment(P, x, s, acc, k0, k1, log, ev, scratch)
         if status != K.OK:
             k = int(s[K.S_FAULT_STEP])
-            rows = n_log_rows(k0, k + 1, P.log_every)
-            chunk = log[:rows]
-            if sink is not None:
-                sink(chunk)
-            else:
-                kept.append(chunk)
+            deliver(log[:n_log_rows(k0, k + 1, P.log_every)])
             raise fault(c, status, k, x, s)
-        if sink is not None:
-            sink(log)
-        else:
-            kept.append(log)
+        deliver(log)
         if progress is not None:
             progress(k1 * P.dt_s, total)
     n_ev = int(s[K.S_NEV])
