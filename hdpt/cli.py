@@ -116,7 +116,7 @@ def _study_options(f):
 
 
 def _jobs_log(f):
-    f = click.option("--jobs", type=int, default=None, help="Parallel simulations (default: all cores).")(f)
+    f = click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations (default: all cores).")(f)
     f = click.option("--log", "write_logs", is_flag=True, help="Also write each run's MCAP log into --out/logs.")(f)
     return f
 
