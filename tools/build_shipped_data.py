@@ -88,7 +88,6 @@ def hd16t_engine():
     fl = read(REF / "engine_vecto_generic_325kW_12.7L_full_load_motoring.csv")
     n_src, t_src, m_src = f(fl["engine_speed_rpm"]), f(fl["full_load_torque_Nm"]), f(fl["motoring_torque_Nm"])
     n_src, t_src, m_src = np.array(n_src), np.array(t_src), np.array(m_src)
-    p_src = n_src * math.pi / 30 * t_src
     # rated point of the source: maximise power on the piecewise-linear curve (fine grid)
     nf = np.linspace(n_src[0], n_src[-1], 160001)
     pf = nf * math.pi / 30 * np.interp(nf, n_src, t_src)
@@ -400,7 +399,6 @@ CYCLES = {
 
 
 def build_cycles():
-    readme = (CYC / "README.md").read_text()
     for stem, (desc, kind) in CYCLES.items():
         src = CYC / f"{stem}.csv"
         with src.open() as fh:

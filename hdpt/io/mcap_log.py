@@ -10,7 +10,6 @@ configuration attached and summarised in metadata.
 from __future__ import annotations
 
 import json
-import math
 from typing import BinaryIO
 
 import numpy as np

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from hdpt import __version__
-from hdpt.compile import MPH, RPM, compile_run, throttle_n_max_rpm
+from hdpt.compile import MPH, RPM, compile_run
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate

@@ -1,7 +1,6 @@
 """The command line through click's runner, output files, and an MCAP round trip."""
 
 import json
-import math
 import re
 import os
 import shutil
@@ -204,7 +203,6 @@ def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, mon
 
 
 def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch):
-    import tempfile as tf
 
     import hdpt.io.atomic as atomic
 

@@ -10,7 +10,7 @@ from hdpt.compile import compile_run
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
-from tests.conftest import CYCLES, HD16T, VEHICLES, inputs_with, make_cycle, make_vehicle
+from tests.conftest import CYCLES, VEHICLES, inputs_with, make_cycle, make_vehicle
 
 RPM = math.pi / 30
 

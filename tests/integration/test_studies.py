@@ -1,7 +1,6 @@
 """The paper's studies on the shipped vehicle: derivation, sweep, comparison, plots."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

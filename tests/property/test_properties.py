@@ -1,11 +1,9 @@
 """Properties that must hold for any valid vehicle and cycle (hypothesis), and a YAML fuzz test."""
 
-import math
 import random
 
 import numpy as np
 import pytest
-import yaml
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
