@@ -13,6 +13,7 @@ import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Iterable
@@ -177,15 +178,36 @@ SUMMARY_KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "sp
                 "trace_violation_s", "mpg_us")
 
 
+def _stamp(path: str) -> tuple[int, int]:
+    st = os.stat(path)
+    return st.st_mtime_ns, st.st_size
+
+
+@lru_cache(maxsize=64)
+def _load_cached(kind: str, path: str, stamp: tuple[int, int]):
+    return {"vehicle": load_vehicle, "cycle": load_cycle, "schedule": load_schedule}[kind](path)
+
+
+def _load(kind: str, path: str):
+    """Each worker reads a file once per version (keyed by modification time and size)."""
+    return _load_cached(kind, path, _stamp(path))
+
+
+@lru_cache(maxsize=64)
+def _derived_cached(vehicle_path: str, stamp: tuple[int, int], alpha: float, settings: DeriveSettings) -> Schedule:
+    return derived_schedule(Path(vehicle_path), alpha, settings, vehicle=_load("vehicle", vehicle_path))[0]
+
+
+def _derived(vehicle_path: str, alpha: float, settings: DeriveSettings) -> Schedule:
+    return _derived_cached(vehicle_path, _stamp(vehicle_path), alpha, settings)
+
+
 def _run_task(args):
     """Simulate one (vehicle, cycle, α, schedule) — the schedule given, or derived for α."""
     vehicle_path, cycle_path, alpha, schedule_ref, settings, log_dir, name = args
-    veh = load_vehicle(vehicle_path)
-    if schedule_ref == "derived":
-        sched, _ = derived_schedule(Path(vehicle_path), alpha, settings, vehicle=veh)
-    else:
-        sched = load_schedule(schedule_ref)
-    cyc = load_cycle(cycle_path)
+    veh = _load("vehicle", vehicle_path)
+    sched = _derived(vehicle_path, alpha, settings) if schedule_ref == "derived" else _load("schedule", schedule_ref)
+    cyc = _load("cycle", cycle_path)
     sched_path = Path(schedule_ref) if schedule_ref != "derived" else cache_dir() / f"derived α={alpha:g}"
     inputs = RunInputs(veh, cyc, sched, Path(vehicle_path), Path(cycle_path), sched_path)
     out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None)
