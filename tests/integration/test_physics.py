@@ -88,8 +88,13 @@ def test_never_rolls_back_on_flat_ground(hd16t_inputs):
 
 def test_holds_on_a_grade_only_with_brake(hd16t_inputs):
     # 10 % uphill, at rest, driver holds the brake: static friction holds it
-    out = run(inputs_with(cycle=make_cycle([0, 30], [0, 0], grade_frac=[0.1, 0.1])), log_rate_hz=10)
+    hill = make_cycle([0, 30], [0, 0], grade_frac=[0.1, 0.1])
+    out = run(inputs_with(cycle=hill), log_rate_hz=10)
     assert out.summary["distance_km"] == 0.0
+    # without the brake, 10 % grade (15.6 kN) beats converter creep plus static rolling resistance
+    no_brake = make_vehicle(lambda d: d["driver"].update(standstill_brake=0.0))
+    log = run(inputs_with(vehicle=no_brake, cycle=hill), log_rate_hz=10).result.log
+    assert log[:, K.L_V].min() < -0.1
 
 
 def test_more_mass_more_fuel(hd16t_inputs):
