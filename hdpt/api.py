@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from hdpt import __version__, stop
-from hdpt.compile import compile_run
+from hdpt.compile import DT_LONG_S, compile_run
 from hdpt.errors import Interrupted, OutputError, SimulationFault, UsageError
 from hdpt.io import atomic
 from hdpt.io.mcap_log import FATAL, INFO, WARNING, RunLog, flatten
@@ -104,7 +104,10 @@ class RunOutput:
     timings_s: dict
 
 
-def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3) -> str:
+STEPPING = ("fixed", "adaptive")
+
+
+def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed") -> str:
     """``vehicle-cycle-schedule``, plus every override that changes the result (α, step), so two
     different runs never share an output name."""
     stem = f"{inputs.vehicle.name}-{inputs.cycle.name}-{inputs.schedule.name}"
@@ -112,27 +115,35 @@ def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float =
         stem += f"-a{alpha_deg:.12g}"
     if dt_s != 1e-3:
         stem += f"-dt{dt_s * 1e3:g}ms"
+    if stepping != "fixed":
+        stem += f"-{stepping}"
     return stem
 
 
 def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
         out_dir: str | Path | None = None, write_log: bool = True, name: str | None = None,
-        progress: Callable[[float, float], None] | None = None, strict: bool = False) -> RunOutput:
+        progress: Callable[[float, float], None] | None = None, strict: bool = False, stepping: str = "fixed",
+        dt_long_s: float = DT_LONG_S) -> RunOutput:
     """Simulate one vehicle × cycle × schedule. With ``out_dir``, write the summary JSON and (unless
     ``write_log`` is False) the MCAP log there, each complete or not at all. ``strict`` makes leaving
-    the fuel map's grid a fault instead of a clamp that is reported in the summary."""
+    the fuel map's grid a fault instead of a clamp that is reported in the summary. ``stepping`` is
+    ``"fixed"`` (every step ``dt_s``) or ``"adaptive"`` (``dt_long_s`` while nothing fast happens)."""
     veh = inputs.vehicle
     alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
     if not math.isfinite(dt_s) or dt_s <= 0 or dt_s > 0.1:
         raise UsageError(f"time step {dt_s * 1e3:g} ms is outside (0, 100] ms")
     if not math.isfinite(log_rate_hz) or log_rate_hz < 0 or 0 < log_rate_hz < 1e-3 or log_rate_hz > 1e6:
         raise UsageError(f"log rate {log_rate_hz:g} Hz must be 0 (no rows) or within 0.001 Hz – 1 MHz")
+    if stepping not in STEPPING:
+        raise UsageError(f"stepping {stepping!r} is not one of {', '.join(STEPPING)}")
+    if not math.isfinite(dt_long_s) or not dt_s <= dt_long_s <= 1.0:
+        raise UsageError(f"long step {dt_long_s * 1e3:g} ms must lie between the step ({dt_s * 1e3:g} ms) and 1000 ms")
     t0 = time.perf_counter()
     compiled = compile_run(veh, inputs.cycle, inputs.schedule, dt_s=dt_s, log_rate_hz=log_rate_hz if write_log else 0.0,
                            alpha_deg=alpha, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path),
-                           strict=strict)
+                           strict=strict, adaptive=stepping == "adaptive", dt_long_s=dt_long_s)
     timings = {"compile_s": time.perf_counter() - t0}
-    stem = name or output_stem(inputs, alpha, dt_s)
+    stem = name or output_stem(inputs, alpha, dt_s, stepping)
     mcap_final = summary_final = None
     log = None
     tmp_paths: list[Path] = []

@@ -102,7 +102,10 @@ def main() -> None:
 @click.option("--no-log", is_flag=True, help="Write only the summary, no MCAP log.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--strict", is_flag=True, help="Stop with an error when the engine leaves the fuel map's grid.")
-def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict):
+@click.option("--stepping", type=click.Choice(["fixed", "adaptive"]), default="fixed", show_default=True,
+              help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).")
+@click.option("--dt-long-ms", type=float, default=50.0, show_default=True, help="Adaptive stepping's long step, ms.")
+def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
@@ -111,7 +114,7 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
         out = api.run(inputs, alpha_deg=alpha_deg, dt_s=dt_ms / 1e3, log_rate_hz=log_rate_hz, out_dir=out_dir,
-                      write_log=not no_log, progress=bar, strict=strict)
+                      write_log=not no_log, progress=bar, strict=strict, stepping=stepping, dt_long_s=dt_long_ms / 1e3)
     finally:
         bar.close()
     if as_json:

@@ -6,10 +6,8 @@ Every engineering unit of the YAML boundary (rpm, bar, mph, kW, g/s, %) is conve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from hdpt.errors import ConfigError, UsageError
 from hdpt.model.driver import DriverParams
@@ -19,7 +17,7 @@ from hdpt.model.gearbox import CL_COLS, SHIFT_TYPE_NAMES, GearboxParams
 from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_SPEED_THROTTLE, ScheduleParams
 from hdpt.model.torque_converter import ConverterParams
 from hdpt.model.vehicle import VehicleParams
-from hdpt.sim.kernel import SimParams
+from hdpt.sim.params import Compiled, SimParams
 from hdpt.spec import Cycle, Schedule, Vehicle
 from hdpt.spec.vehicle import SHIFT_TYPES
 
@@ -29,6 +27,7 @@ MPH = 0.44704  # m/s per mph
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
 TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
 ENV_DT_S = 0.1
+DT_LONG_S = 0.05  # adaptive stepping's long step (bench/bench_kernel.py measures the trade-off)
 MAX_STEPS = 500_000_000  # steps per run: 139 h of cycle at 1 ms, about a minute of kernel time
 FUEL_MAP_TOL_RPM = 10.0  # operation this close outside the fuel map's grid is not reported as outside
 FUEL_MAP_TOL_TRQ_FRAC = 0.01  # ... nor this fraction of the map's torque range above it
@@ -278,56 +277,13 @@ def trace_envelope(t_s: np.ndarray, v_mps: np.ndarray):
     grid = np.arange(t_s[0], t_s[-1] + ENV_DT_S / 2, ENV_DT_S)
     vg = np.interp(grid, t_s, v_mps)
     w = int(round(TRACE_TOL_S / ENV_DT_S))
-    lo = minimum_filter1d(vg, size=2 * w + 1, mode="nearest") - TRACE_TOL_MPS
-    hi = maximum_filter1d(vg, size=2 * w + 1, mode="nearest") + TRACE_TOL_MPS
+    padded = np.pad(vg, w, mode="edge")  # a running min / max over ±w samples, the ends held
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1)
+    lo = windows.min(axis=1) - TRACE_TOL_MPS
+    hi = windows.max(axis=1) + TRACE_TOL_MPS
     if len(grid) < 2:
         grid, lo, hi = np.r_[grid, grid + ENV_DT_S], np.r_[lo, lo], np.r_[hi, hi]
     return float(grid[0]), _a(lo), _a(hi)
-
-
-@dataclass(frozen=True)
-class StepLimit:
-    parameter: str
-    max_dt_s: float
-    why: str
-
-
-def step_limits(P: SimParams) -> list[StepLimit]:
-    """Largest stable explicit step of each fast mode (MODEL.md §11).
-
-    The clutch pistons are integrated exactly (flow-limited, first order), so they set no limit.
-    """
-    out = []
-    tau_min = float(np.min(P.eng.tau_s))
-    out.append(StepLimit("engine.torque_time_constant", tau_min, f"smallest torque lag τ = {tau_min:g} s"))
-    lam_e, lam_t = converter_stiffness(P)
-    out.append(StepLimit("engine.inertia_kgm2", 2.0 / lam_e * STEP_MARGIN,
-                         f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
-    out.append(StepLimit("torque_converter.turbine_inertia_kgm2", 2.0 / lam_t * STEP_MARGIN,
-                         f"converter torque on the free turbine during a shift, |∂T_t/∂ω_t| / J_1 up to {lam_t:.3g} 1/s"))
-    return out
-
-
-STEP_MARGIN = 0.5  # a step at half the explicit Euler stability bound 2/λ
-
-
-def converter_stiffness(P: SimParams, n: int = 2001) -> tuple[float, float]:
-    """Largest |∂T_p/∂ω_p|/J_e and |∂T_t/∂ω_t|/J_1 of the converter over the speeds it can meet.
-
-    T_p = C(i)·ω_p², T_t = K(i)·C(i)·ω_p² with i = ω_t/ω_p, so ∂T_p/∂ω_p = ω_p·(2C − i·C') and
-    ∂T_t/∂ω_t = ω_p·(KC)'. Neither shaft runs above high idle (the shift controller keeps the
-    input there), so ω_p ≤ ω_max·min(1, 1/i).
-    """
-    tc = P.tc
-    i = np.linspace(0.0, float(tc.ratio_axis[-1]), n)
-    c = np.interp(i, tc.ratio_axis, tc.capacity_nms2)
-    kc = np.interp(i, tc.ratio_axis, tc.torque_ratio * tc.capacity_nms2)
-    dc = np.gradient(c, i)
-    dkc = np.gradient(kc, i)
-    w_p = P.eng.spd_max_radps * np.minimum(1.0, 1.0 / np.maximum(i, 1e-9))
-    lam_e = float(np.max(np.abs(w_p * (2 * c - i * dc)))) / P.eng.inertia_kgm2
-    lam_t = float(np.max(np.abs(w_p * dkc))) / tc.turbine_inertia_kgm2
-    return lam_e, lam_t
 
 
 def check_brakes(vehicle: Vehicle, cycle: Cycle, vehicle_file: str = "") -> None:
@@ -347,17 +303,14 @@ def check_brakes(vehicle: Vehicle, cycle: Cycle, vehicle_file: str = "") -> None
                                           f"(max_brake_deceleration_mps2 scales with the mass)")])
 
 
-@dataclass(frozen=True)
-class Compiled:
-    params: SimParams
-    n_steps: int
-    clutch_names: tuple[str, ...]
-    gear_count: int
-
-
 def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
                 alpha_deg: float | None = None, schedule_file: str = "", vehicle_file: str = "",
-                strict: bool = False) -> Compiled:
+                strict: bool = False, adaptive: bool = False, dt_long_s: float = DT_LONG_S) -> Compiled:
+    """Compile validated configuration into the kernel's parameters.
+
+    ``adaptive`` turns on adaptive (multirate) stepping: ``dt_s`` while anything fast happens,
+    ``dt_long_s`` (rounded to a multiple of ``dt_s``) otherwise.
+    """
     if alpha_deg is not None:
         if not 0 < alpha_deg < 90:
             raise ConfigError(vehicle_file, [("engine_controller.alpha_deg", None, f"α = {alpha_deg:g}° is outside 0 < α < 90")])
@@ -396,6 +349,8 @@ def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: flo
         log_every=int(log_every),
         lockup_enabled=int(vehicle.torque_converter.lockup is not None),
         strict_map=int(strict),
+        adaptive=int(adaptive),
+        coarse_steps=max(1, int(round(dt_long_s / dt_s))),
     )
     n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
     return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))

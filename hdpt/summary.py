@@ -8,6 +8,7 @@ import numpy as np
 
 from hdpt import __version__
 from hdpt.sim import kernel as K
+from hdpt.sim.layout import A_NEG_MIN0, A_NEG_N0, A_TGEAR0, LOSS_TERMS, A, S, X
 from hdpt.sim.run import SimResult
 
 MILE_KM = 1.609344
@@ -17,13 +18,13 @@ US_GALLON_L = 3.785411784
 
 def _kinetic(res: SimResult, x: np.ndarray) -> dict[str, float]:
     P = res.compiled.params
-    v = x[K.X_V]
+    v = x[X.spd_vehicle]
     r = P.veh.wheel_radius_m
     return {
         "vehicle": 0.5 * P.veh.mass_kg * v * v,
         "wheels": 0.5 * P.veh.wheel_inertia_kgm2 * (v / r) ** 2,
-        "turbine": 0.5 * P.tc.turbine_inertia_kgm2 * x[K.X_WT] ** 2,
-        "engine": 0.5 * P.eng.inertia_kgm2 * x[K.X_WE] ** 2,
+        "turbine": 0.5 * P.tc.turbine_inertia_kgm2 * x[X.spd_turbine] ** 2,
+        "engine": 0.5 * P.eng.inertia_kgm2 * x[X.spd_engine] ** 2,
     }
 
 
@@ -33,18 +34,18 @@ def energy_audit(res: SimResult) -> dict[str, float]:
     k0, k1 = _kinetic(res, res.x0), _kinetic(res, res.x)
     d = {k: k1[k] - k0[k] for k in k0}
     e = {
-        "fuel_energy_j": a[K.A_FUEL_KG] * P.eng.lhv_jpkg,
-        "engine_work_positive_j": a[K.A_E_ENG_POS],
-        "engine_work_negative_j": a[K.A_E_ENG_NEG],
-        "converter_loss_j": a[K.A_E_CONV],
-        "gearbox_loss_j": a[K.A_E_GEAR],
-        "final_drive_loss_j": a[K.A_E_FINAL],
-        "accessory_j": a[K.A_E_AUX],
-        "clutch_slip_loss_j": a[K.A_E_CLUTCH],
-        "brake_j": a[K.A_E_BRAKE],
-        "rolling_resistance_j": a[K.A_E_ROLL],
-        "aero_drag_j": a[K.A_E_AERO],
-        "grade_j": a[K.A_E_GRADE],
+        "fuel_energy_j": a[A.fuel_kg] * P.eng.lhv_jpkg,
+        "engine_work_positive_j": a[A.e_engine_pos],
+        "engine_work_negative_j": a[A.e_engine_neg],
+        "converter_loss_j": a[A.e_converter],
+        "gearbox_loss_j": a[A.e_gearbox],
+        "final_drive_loss_j": a[A.e_final_drive],
+        "accessory_j": a[A.e_accessory],
+        "clutch_slip_loss_j": a[A.e_clutch],
+        "brake_j": a[A.e_brake],
+        "rolling_resistance_j": a[A.e_rolling],
+        "aero_drag_j": a[A.e_aero],
+        "grade_j": a[A.e_grade],
         "kinetic_vehicle_change_j": d["vehicle"],
         "rotational_change_j": d["wheels"] + d["turbine"] + d["engine"],
     }
@@ -58,8 +59,8 @@ def energy_audit(res: SimResult) -> dict[str, float]:
 def loss_sign_check(res: SimResult) -> dict[str, dict[str, float]]:
     """Per dissipative term: steps where its instantaneous power was negative, and the most negative power."""
     a = res.acc
-    return {name: {"negative_steps": int(a[K.A_NEG_N0 + i]), "most_negative_w": float(a[K.A_NEG_MIN0 + i])}
-            for i, name in enumerate(K.LOSS_TERMS)}
+    return {name: {"negative_steps": int(a[A_NEG_N0 + i]), "most_negative_w": float(a[A_NEG_MIN0 + i])}
+            for i, name in enumerate(LOSS_TERMS)}
 
 
 SHIFT_METRICS = ("duration_s", "interruption_s", "slip_energy_j", "max_delta_acc_mps2", "peak_jerk_mps3")
@@ -121,12 +122,12 @@ def target_distance_m(res: SimResult) -> float:
 def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, density_kg_per_l: float) -> dict:
     a = res.acc
     P = res.compiled.params
-    fuel_kg = float(a[K.A_FUEL_KG])
+    fuel_kg = float(a[A.fuel_kg])
     fuel_l = fuel_kg / density_kg_per_l
-    dist_km = float(res.x[K.X_DIST]) / 1000.0
-    e_pos = float(a[K.A_E_ENG_POS])
-    n = max(a[K.A_N], 1.0)
-    gears = {str(g + 1): float(round(a[K.A_TGEAR0 + g], 6)) for g in range(res.compiled.gear_count)}
+    dist_km = float(res.x[X.dist]) / 1000.0
+    e_pos = float(a[A.e_engine_pos])
+    time_s = max(a[A.time_s], 1e-300)
+    gears = {str(g + 1): float(round(a[A_TGEAR0 + g], 6)) for g in range(res.compiled.gear_count)}
     shifts = shift_records(res.events)
     return {
         "hdpt_version": __version__,
@@ -136,6 +137,11 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
         "alpha_deg": float(alpha_deg),
         "alpha_scale_nm_per_rpm": float(vehicle.engine_controller.alpha_scale_nm_per_rpm),
         "dt_s": float(P.dt_s),
+        "stepping": {
+            "mode": "adaptive" if P.adaptive == 1 else "fixed",
+            "dt_long_s": float(P.coarse_steps * P.dt_s) if P.adaptive == 1 else float(P.dt_s),
+            "kernel_steps": int(res.s[S.steps]),
+        },
         "duration_s": float(res.duration_s),
         "fuel_kg": fuel_kg,
         "fuel_l": fuel_l,
@@ -147,23 +153,23 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
         "avg_bsfc_g_per_kwh": fuel_kg * 1000.0 / (e_pos / 3.6e6) if e_pos > 0 else 0.0,
         "distance_km": dist_km,
         "target_distance_km": target_distance_m(res) / 1000.0,
-        "shift_count": int(a[K.A_SHIFTS]),
+        "shift_count": int(a[A.shifts]),
         "time_in_gear_s": gears,
-        "speed_error_rms_mps": float(math.sqrt(a[K.A_ERR_SQ] / n)),
-        "speed_error_max_mps": float(a[K.A_ERR_MAX]),
-        "trace_violation_s": float(a[K.A_VIOL_S]),
-        "fuel_map_outside_s": float(a[K.A_OUT_S]),
+        "speed_error_rms_mps": float(math.sqrt(a[A.err_sq] / time_s)),
+        "speed_error_max_mps": float(a[A.err_max]),
+        "trace_violation_s": float(a[A.viol_s]),
+        "fuel_map_outside_s": float(a[A.out_s]),
         "fuel_map_worst_point": {
-            "speed_rpm": float(a[K.A_OUT_W] * 30 / math.pi),
-            "torque_nm": float(a[K.A_OUT_T]),
+            "speed_rpm": float(a[A.out_w] * 30 / math.pi),
+            "torque_nm": float(a[A.out_t]),
         },
         "events_dropped": int(res.events_dropped),
         "driver": {
-            "pedal_handovers": int(a[K.A_HANDOVERS]),
-            "brake_toggles": int(a[K.A_BRK_TOGGLES]),
+            "pedal_handovers": int(a[A.handovers]),
+            "brake_toggles": int(a[A.brake_toggles]),
         },
         "shift_quality": shift_quality(shifts),
-        "drivability": drivability(shifts, int(a[K.A_HANDOVERS])),
+        "drivability": drivability(shifts, int(a[A.handovers])),
         "energy_audit": energy_audit(res),
         "loss_sign_check": loss_sign_check(res),
     }

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from hdpt._jit import compiled, inlined
 
 _POW10 = np.array([float(f"1e{k}") for k in range(-310, 310)])  # _POW10[k + 310] = 10**k (inf above 1e308)
 _POW10_OFFSET = 310
@@ -21,13 +22,13 @@ KIND_INTEGER = 1
 HEADER_BYTES = 31  # 1 opcode + 8 length + 2 channel + 4 sequence + 8 log time + 8 publish time
 
 
-@njit(cache=True)
+@inlined
 def _put_u64(buf, pos, v):
     for i in range(8):
         buf[pos + i] = (v >> (8 * i)) & 0xFF
 
 
-@njit(cache=True)
+@inlined
 def _put_int(buf, pos, v):
     if v < 0:
         buf[pos] = 45  # '-'
@@ -47,7 +48,7 @@ def _put_int(buf, pos, v):
     return pos + n
 
 
-@njit(cache=True)
+@inlined
 def put_number(buf, pos, x):
     """Write a finite float as a JSON number with 7 significant digits; returns the new position."""
     if abs(x) < 1e-300:  # zero, and subnormals far below any physical value here
@@ -102,7 +103,7 @@ def put_number(buf, pos, x):
     return _put_int(buf, pos + 1, e)
 
 
-@njit(cache=True)
+@inlined
 def _put_digits(buf, pos, v, n):
     """Write v as exactly n digits (leading zeros kept)."""
     for i in range(n - 1, -1, -1):
@@ -111,7 +112,7 @@ def _put_digits(buf, pos, v, n):
     return pos + n
 
 
-@njit(cache=True)
+@compiled
 def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns):
     """Encode every row as one Message record per channel.
 

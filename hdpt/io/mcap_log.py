@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, Writer
 from hdpt import __version__
 from hdpt._jit_cache import call_rebuilding
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, encode_rows
-from hdpt.sim import kernel as K
+from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
 
 
 class _BlockMessageIndex(MessageIndex):
@@ -86,67 +86,11 @@ class FastWriter(Writer):
         self._Writer__maybe_finalize_chunk()
 
 
-# channel -> [(field name in the message, log column name, json type, description)]
-_N, _I = "number", "integer"
-CHANNELS: dict[str, list[tuple[str, str, str, str]]] = {
-    "/driver": [
-        ("spd_target_mps", "spd_target_mps", _N, "Cycle target speed, m/s"),
-        ("pedal_throttle_frac", "pedal_throttle_frac", _N, "Accelerator pedal, 0–1"),
-        ("pedal_brake_frac", "pedal_brake_frac", _N, "Brake pedal, 0–1"),
-        ("spd_error_mps", "spd_error_mps", _N, "Target minus actual speed, m/s"),
-        ("foot_on_brake", "foot_on_brake", _I, "1 while the driver's foot is on the brake side of the hand-over"),
-    ],
-    "/engine": [
-        ("spd_engine_radps", "spd_engine_radps", _N, "Crankshaft speed, rad/s"),
-        ("trq_engine_nm", "trq_engine_nm", _N, "Actual brake torque (after the lag), N·m"),
-        ("trq_command_nm", "trq_command_nm", _N, "Torque command of the throttle table and idle governor, N·m"),
-        ("trq_full_load_nm", "trq_full_load_nm", _N, "Full-load torque at the current speed, N·m"),
-        ("pwr_engine_w", "pwr_engine_w", _N, "Brake power, W"),
-        ("fuel_cut", "fuel_cut", _I, "1 while fuel is cut (overrun)"),
-        ("pwr_accessory_w", "pwr_accessory_w", _N, "Power taken by the accessories (T_aux of eq 1), W"),
-        ("spd_vehicle_mps", "spd_vehicle_mps", _N, "Vehicle speed, m/s (repeated here so one topic gives an engine-speed vs vehicle-speed XY plot)"),
-    ],
-    "/converter": [
-        ("speed_ratio", "speed_ratio", _N, "Turbine over pump speed"),
-        ("trq_pump_nm", "trq_pump_nm", _N, "Pump torque (load on the engine), N·m"),
-        ("trq_turbine_nm", "trq_turbine_nm", _N, "Turbine torque into the gearbox, N·m"),
-        ("spd_turbine_radps", "spd_turbine_radps", _N, "Turbine (gearbox input) speed, rad/s"),
-        ("pwr_loss_w", "pwr_converter_loss_w", _N, "Hydrodynamic loss, W"),
-        ("lockup", "lockup", _I, "1 while the lock-up clutch is engaged"),
-    ],
-    "/gearbox": [
-        ("gear", "gear", _I, "Engaged gear (the from-gear during a shift)"),
-        ("gear_target", "gear_target", _I, "Target gear"),
-        ("shift_phase", "shift_phase", _I, "0 in gear, 1 releasing, 2 filling / slipping"),
-        ("shift_type", "shift_type", _I, "During a shift: 0 power-on upshift, 1 coast upshift, 2 power-on downshift, 3 coast downshift; −1 in gear"),
-        ("trq_in_nm", "trq_gearbox_in_nm", _N, "Torque carried by the clutches, referred to the input, N·m"),
-        ("spd_slip_radps", "spd_slip_radps", _N, "On-coming clutch slip referred to the input, rad/s"),
-        ("trq_out_nm", "trq_gearbox_out_nm", _N, "Gearbox output torque, N·m"),
-    ],
-    "/vehicle": [
-        ("spd_vehicle_mps", "spd_vehicle_mps", _N, "Vehicle speed, m/s"),
-        ("acc_vehicle_mps2", "acc_vehicle_mps2", _N, "Acceleration, m/s²"),
-        ("acc_filtered_mps2", "acc_filtered_mps2", _N, "Acceleration through a 4 Hz second-order filter (the driveline's first mode), m/s²"),
-        ("jerk_mps3", "jerk_mps3", _N, "Rate of change of the filtered acceleration, m/s³"),
-        ("dist_m", "dist_m", _N, "Distance driven, m"),
-        ("grade_frac", "grade_frac", _N, "Road grade, rise/run"),
-        ("frc_tractive_n", "frc_tractive_n", _N, "Tractive force at the wheels, N"),
-        ("frc_brake_n", "frc_brake_n", _N, "Service brake force available to hold or stop (pedal, or hill hold at rest), N"),
-        ("frc_rolling_n", "frc_rolling_n", _N, "Rolling resistance magnitude, N"),
-        ("frc_aero_n", "frc_aero_n", _N, "Aerodynamic drag, N"),
-        ("frc_grade_n", "frc_grade_n", _N, "Grade force, N"),
-    ],
-    "/fuel": [
-        ("fuel_rate_kgps", "fuel_rate_kgps", _N, "Fuel mass flow, kg/s"),
-        ("fuel_kg", "fuel_kg", _N, "Fuel used so far, kg"),
-        ("map_outside", "fuel_map_outside", _I, "1 while the operating point is outside the fuel map's grid"),
-    ],
+# channel -> [(field name in the message, log column, json type, description)], from the log's layout
+CHANNELS: dict[str, list[tuple[str, int, str, str]]] = {
+    topic: [(m.json_name, int(m), m.kind, m.description) for m in channel_columns(topic)] for topic in topics()
 }
-CLUTCH_FIELDS = [
-    ("pressure_pa", _N, "Control pressure, Pa"),
-    ("piston_pos_m", _N, "Piston travel from the released stop, m"),
-    ("trq_capacity_in_nm", _N, "Friction capacity referred to the input, N·m"),
-]
+CLUTCH_FIELDS = [(m.name, m.kind, m.description) for m in LOGC]
 
 LOG_SCHEMA = {
     "title": "foxglove.Log",
@@ -200,19 +144,19 @@ def _layout(clutches: tuple[str, ...]):
     first = [0]
     for topic in CHANNELS:
         pieces = ['{"t_s":']
-        cols.append(K.L_T)
+        cols.append(LOG.time_s)
         kinds.append(KIND_NUMBER)
         for name, col, typ, _ in CHANNELS[topic]:
             pieces.append(f',"{name}":')
-            cols.append(K.L[col])
-            kinds.append(KIND_INTEGER if typ == _I else KIND_NUMBER)
+            cols.append(col)
+            kinds.append(KIND_INTEGER if typ == "integer" else KIND_NUMBER)
         tail = "}"
         if topic == "/gearbox":
             for ci, c in enumerate(clutches):
                 for j, (f, _, _) in enumerate(CLUTCH_FIELDS):
                     opener = (',"clutches":{' if ci == 0 else "},") + f'"{c}":{{' if j == 0 else ","
                     pieces.append(f'{opener}"{f}":')
-                    cols.append(K.L_CL0 + K.L_PER_CL * ci + j)
+                    cols.append(len(LOG) + len(LOGC) * ci + j)
                     kinds.append(KIND_NUMBER)
             tail = "}}}" if clutches else "}"
         pieces.append(tail)
@@ -266,7 +210,7 @@ class RunLog:
         """Write log rows (time order) and the events that fall among them, interleaved by time."""
         evs = sorted(events, key=lambda e: e[0])
         ev_ns = np.array([self._ns(e[0]) for e in evs], np.int64)
-        row_ns = self.start_ns + np.round(rows[:, K.L_T] * 1e9).astype(np.int64)
+        row_ns = self.start_ns + np.round(rows[:, LOG.time_s] * 1e9).astype(np.int64)
         # rows before each event go first, then the event (events at a row's time precede it)
         cuts = np.searchsorted(row_ns, ev_ns, side="left")
         lo = 0
@@ -285,10 +229,10 @@ class RunLog:
             buf = np.empty(self.max_row_bytes * n, np.uint8)
             rec_off = np.empty(n * nch, np.int64)
             rec_ns = np.empty(n, np.int64)
-            used, bad = call_rebuilding(encode_rows, sub, K.L_T, self.start_ns, self.seq, self.channel_ids, first, cols,
+            used, bad = call_rebuilding(encode_rows, sub, LOG.time_s, self.start_ns, self.seq, self.channel_ids, first, cols,
                                         kinds, lit, lit_off, buf, rec_off, rec_ns)
             if bad:
-                raise ValueError(f"{bad} non-finite values in log rows near t = {sub[0, K.L_T]:.3f} s")
+                raise ValueError(f"{bad} non-finite values in log rows near t = {sub[0, LOG.time_s]:.3f} s")
             self.w.add_records(buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n))
             self.seq += n
             self.last_ns = max(self.last_ns, int(rec_ns[-1]))

@@ -10,7 +10,7 @@ at a finite rate, and a pedal is pressed only once the other is fully released.
 
 from collections import namedtuple
 
-from numba import njit
+from hdpt._jit import inlined
 
 DriverParams = namedtuple(
     "DriverParams",
@@ -33,7 +33,7 @@ DriverParams = namedtuple(
 FOOT_THROTTLE, FOOT_BRAKE = 0, 1
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def _rate_limit(prev, cmd, max_step):
     if cmd > prev + max_step:
         return prev + max_step
@@ -42,7 +42,7 @@ def _rate_limit(prev, cmd, max_step):
     return cmd
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def pedals(p, spd_target_mps, acc_target_mps2, spd_mps, integ, foot, thr_prev, brk_prev, dt_s):
     """Accelerator and brake pedal in [0, 1].
 

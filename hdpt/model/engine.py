@@ -2,8 +2,7 @@
 
 from collections import namedtuple
 
-from numba import njit
-
+from hdpt._jit import inlined
 from hdpt.model.interp import at, segment_hint
 
 EngineParams = namedtuple(
@@ -29,7 +28,7 @@ EngineParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def curves(spd_axis, trq_full, trq_motor, tau, aux_pwr, spd_radps, hint):
     """Full-load torque, motoring torque, lag time constant and accessory power at one speed, and
     the table index.
@@ -41,7 +40,7 @@ def curves(spd_axis, trq_full, trq_motor, tau, aux_pwr, spd_radps, hint):
     return at(trq_full, i, f), at(trq_motor, i, f), at(tau, i, f), at(aux_pwr, i, f), i
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def accessory_torque(aux_pwr_w, spd_radps, spd_idle_radps):
     """T_aux of eq 1: the accessories' power over the crankshaft speed (held below half idle,
     where a real belt drive slips and the engine is stalling anyway)."""
@@ -49,7 +48,7 @@ def accessory_torque(aux_pwr_w, spd_radps, spd_idle_radps):
     return aux_pwr_w / w
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def torque_step(trq_nm, trq_cmd_nm, tau_s, dt_s, lag_on_decrease):
     """Actual torque after one step of eq 29: τ·dT/dt = T_c − T, for rises (and falls if asked)."""
     if trq_cmd_nm < trq_nm and lag_on_decrease == 0:
@@ -57,7 +56,7 @@ def torque_step(trq_nm, trq_cmd_nm, tau_s, dt_s, lag_on_decrease):
     return trq_nm + (trq_cmd_nm - trq_nm) * dt_s / tau_s
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def fuel_rate(ax_n, ax_t, g, tol_n, tol_t, spd_radps, trq_nm, trq_motor_nm, hint_n, hint_t):
     """Fuel flow in kg/s, whether the point lies outside the map's grid, and the two table indices.
 

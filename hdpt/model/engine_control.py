@@ -2,7 +2,7 @@
 
 from collections import namedtuple
 
-from numba import njit
+from hdpt._jit import inlined
 
 ControllerParams = namedtuple(
     "ControllerParams",
@@ -17,14 +17,14 @@ ControllerParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def throttle_torque(p, pedal, spd_radps):
     """Requested torque T_r of the throttle table before clipping (eq 26 and eq 28, middle)."""
     spd_basic = p.spd_idle_radps + (p.spd_max_radps - p.spd_idle_radps) * pedal
     return p.tan_alpha_nms * (spd_basic - spd_radps)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def torque_command(p, pedal, spd_radps, trq_full_nm, trq_motor_nm, gov_int_nm, dt_s):
     """Clipped torque command T_c (eq 28) with the idle governor.
 

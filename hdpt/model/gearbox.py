@@ -7,7 +7,8 @@ passes plain arrays (no per-field reference counting).
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+
+from hdpt._jit import compiled
 
 CL_AREA, CL_DAMP, CL_SPRING, CL_PRELOAD, CL_STROKE, CL_TRQ_PER_CLAMP, CL_RATIO_IN, CL_DECAY = range(8)
 CL_COLS = 8
@@ -39,7 +40,7 @@ GearboxParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def profile_pressure(prof_t, prof_p, prof_len, c, t_since_s):
     """P_ctrl(t) of profile row c (a shift type): piecewise linear, held at the last value after it ends."""
     n = prof_len[c]
@@ -54,7 +55,7 @@ def profile_pressure(prof_t, prof_p, prof_len, c, t_since_s):
     return prof_p[c, i] + f * (prof_p[c, i + 1] - prof_p[c, i])
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def piston_step(cl, c, pressure_pa, pos_m):
     """Flow-limited piston (MODEL.md §5) over one step, exactly, between the stops 0 and stroke.
 
@@ -75,7 +76,7 @@ def piston_step(cl, c, pressure_pa, pos_m):
     return pos_m
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def clamp_force(cl, c, pressure_pa, pos_m):
     """Plate clamp force F_F (eq 11): zero until the piston touches the plates."""
     if pos_m < cl[c, CL_STROKE]:
@@ -84,19 +85,19 @@ def clamp_force(cl, c, pressure_pa, pos_m):
     return f if f > 0.0 else 0.0
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def capacity_in_nm(cl, c, clamp_n):
     """Static friction capacity of clutch c referred to the gearbox input shaft (eq 12)."""
     return clamp_n * cl[c, CL_TRQ_PER_CLAMP] / cl[c, CL_RATIO_IN]
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def slip_factor(c3, c4_per_radps, slip_radps):
     """coS of eq 13 for a slipping clutch: 1 at zero slip, falling to 0.95 + (c3 → 0)."""
     return 0.95 + c3 * np.exp(c4_per_radps * abs(slip_radps))
 
 
-@njit(cache=True, _nrt=False)
+@compiled
 def through(trq_in, spd_in, ratio, eff):
     """Torque out of a ratio stage, losses by power-flow direction (η forwards, 1/η backwards)."""
     if trq_in * spd_in >= 0.0:

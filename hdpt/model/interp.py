@@ -1,9 +1,9 @@
 """Table look-ups used inside the kernel (clamped at the ends; callers report clamping)."""
 
-from numba import njit
+from hdpt._jit import inlined
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def segment(axis, xq):
     """Index i and fraction f with axis[i] <= xq <= axis[i+1], clamped to the table."""
     n = axis.shape[0]
@@ -22,12 +22,12 @@ def segment(axis, xq):
     return lo, (xq - axis[lo]) / (axis[lo + 1] - axis[lo])
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def at(values, i, f):
     return values[i] + f * (values[i + 1] - values[i])
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def segment_hint(axis, xq, hint):
     """Like ``segment`` but starts from a previous index: O(1) for monotone time queries."""
     n = axis.shape[0]

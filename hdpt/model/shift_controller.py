@@ -6,8 +6,7 @@ up_radps, down_radps, line_pedal, line_up_mps, line_down_mps, line_len).
 
 from collections import namedtuple
 
-from numba import njit
-
+from hdpt._jit import inlined
 from hdpt.model.interp import at, segment
 
 KIND_FIXED = 0
@@ -37,7 +36,7 @@ ScheduleParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def line_speed(pedal_axis, speeds, row, n, pedal):
     """Vehicle speed of a shift line (row of a padded table) at a pedal position, clamped."""
     if pedal <= pedal_axis[row, 0]:
@@ -51,7 +50,7 @@ def line_speed(pedal_axis, speeds, row, n, pedal):
     return speeds[row, i] + f * (speeds[row, i + 1] - speeds[row, i])
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def can_hold(p, fl_axis, fl_trq, ratio_next, eff_next, wheel_factor, spd_in_next_radps, frc_road_n):
     """Grade logic (MODEL.md §8): can the next gear hold the present speed?
 
@@ -64,7 +63,7 @@ def can_hold(p, fl_axis, fl_trq, ratio_next, eff_next, wheel_factor, spd_in_next
     return frc > (1.0 + p.force_reserve) * frc_road_n
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, spd_signal_radps, spd_in_next_radps):
     if g >= p.n_gears - 1 or spd_mps < p.min_upshift_mps or spd_in_next_radps < p.spd_idle_radps:
         return False
@@ -73,7 +72,7 @@ def _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, spd_signal_radps, 
     return spd_mps > line_speed(l_pedal, l_up, g, l_len[g], pedal)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, spd_signal_radps, spd_in_prev_radps):
     if g <= 0 or spd_in_prev_radps > p.spd_max_radps:
         return False
@@ -82,7 +81,7 @@ def _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, spd_signal_r
     return spd_mps < line_speed(l_pedal, l_down, g - 1, l_len[g - 1], pedal)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def target_gear(p, up, down, l_pedal, l_up, l_down, l_len, gear, spd_mps, pedal, spd_turbine_radps,
                 spd_engine_radps, time_in_gear_s, spd_out_radps, ratios, effs, fl_axis, fl_trq, wheel_factor, frc_road_n):
     """The gear to shift to (0-based), or ``gear`` to stay. ``spd_out_radps`` is the gearbox output speed.

@@ -2,8 +2,7 @@
 
 from collections import namedtuple
 
-from numba import njit
-
+from hdpt._jit import inlined
 from hdpt.model.interp import at, segment, segment_hint
 
 ConverterParams = namedtuple(
@@ -21,7 +20,7 @@ ConverterParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def torques(ratio_axis, torque_ratio, capacity, has_overrun, spd_pump_radps, spd_turbine_radps, hint):
     """Pump torque T_p (load on the engine), turbine torque T_t, the speed ratio and the table index.
 

@@ -2,7 +2,7 @@
 
 from collections import namedtuple
 
-from numba import njit
+from hdpt._jit import inlined
 
 VehicleParams = namedtuple(
     "VehicleParams",
@@ -21,7 +21,7 @@ VehicleParams = namedtuple(
 )
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def road_load(p, spd_mps, sin_theta, cos_theta):
     """Grade force (signed, eq 19), rolling-resistance magnitude (eq 20), aero drag (signed, eq 21).
 
@@ -31,7 +31,7 @@ def road_load(p, spd_mps, sin_theta, cos_theta):
     return mg * sin_theta, mg * p.crr * cos_theta, 0.5 * p.rho_air * p.cda_m2 * spd_mps * abs(spd_mps)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@inlined
 def advance(spd_mps, frc_drive_n, frc_friction_n, mass_eff_kg, dt_s):
     """Advance the speed with friction forces (rolling + brake) that can only oppose or stop motion.
 

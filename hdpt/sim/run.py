@@ -9,12 +9,13 @@ from typing import Callable
 import numpy as np
 
 from hdpt._jit_cache import call_rebuilding
-from hdpt.compile import Compiled, step_limits
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.model.driver import FOOT_BRAKE, FOOT_THROTTLE
 from hdpt.model.gearbox import CL_STROKE, PROFILE_LINE
 from hdpt.model.torque_converter import torques
 from hdpt.sim import kernel as K
+from hdpt.sim.layout import A_NEG_MIN0, LOSS_TERMS, SC, XC, S, X, acc_size, block, log_width
+from hdpt.sim.params import Compiled, step_limits
 
 SEGMENT_STEPS = 100_000  # 100 s at 1 ms: progress granularity and log chunk size
 EVENT_CAPACITY = 100_000
@@ -39,38 +40,39 @@ class SimResult:
 def initial_state(c: Compiled):
     P = c.params
     ncl = len(c.clutch_names)
-    x = np.zeros(K.X_CL0 + K.X_PER_CL * ncl)
-    s = np.zeros(K.S_CL0 + K.S_PER_CL * ncl, dtype=np.int64)
-    acc = np.zeros(K.A_TGEAR0 + c.gear_count)
+    x = np.zeros(len(X) + len(XC) * ncl)
+    s = np.zeros(len(S) + len(SC) * ncl, dtype=np.int64)
+    acc = np.zeros(acc_size(c.gear_count))
     w_idle = P.eng.spd_idle_radps
-    x[K.X_WE] = w_idle
-    x[K.X_V] = P.cyc_v_mps[0]
-    x[K.X_SQ_TAIL] = -1.0
+    x[X.spd_engine] = w_idle
+    x[X.spd_vehicle] = P.cyc_v_mps[0]
+    x[X.sq_tail_s] = -1.0
+    x[X.fine_until] = P.t0_s + 1.0  # the first second runs on the fine step (the start settles)
     g0 = P.sch.fixed_gear if P.sch.kind == 0 else 0
-    s[K.S_GEAR] = g0
-    s[K.S_TARGET] = g0
+    s[S.gear] = g0
+    s[S.target] = g0
     if P.cyc_v_mps[0] <= 0.0:  # starting at rest: foot on the brake, holding the vehicle
-        s[K.S_FOOT] = FOOT_BRAKE
-        x[K.X_BRK] = P.drv.standstill_brake
-        s[K.S_BRK_ON] = 1 if P.drv.standstill_brake > 0.0 else 0
-        s[K.S_HOLD] = P.drv.hill_hold
+        s[S.foot] = FOOT_BRAKE
+        x[X.pedal_brake] = P.drv.standstill_brake
+        s[S.brake_on] = 1 if P.drv.standstill_brake > 0.0 else 0
+        s[S.hill_hold] = P.drv.hill_hold
     else:
-        s[K.S_FOOT] = FOOT_THROTTLE
+        s[S.foot] = FOOT_THROTTLE
     gsp = P.gb.ratio[g0] * P.veh.final_ratio / P.veh.wheel_radius_m
-    x[K.X_WT] = gsp * x[K.X_V]
+    x[X.spd_turbine] = gsp * x[X.spd_vehicle]
     # engine at idle carrying the converter's load at the start speed ratio and the accessories
     t_p, _, _, _ = call_rebuilding(torques, P.tc.ratio_axis, P.tc.torque_ratio, P.tc.capacity_nms2, P.tc.has_overrun,
-                                   w_idle, x[K.X_WT], 0)
+                                   w_idle, x[X.spd_turbine], 0)
     t_aux = float(np.interp(w_idle, P.eng.spd_axis_radps, P.eng.aux_pwr_w)) / w_idle
-    x[K.X_TE] = t_p + t_aux
-    x[K.X_IGOV] = min(max(t_p + t_aux, 0.0), P.ctl.gov_max_nm)
+    x[X.trq_engine] = t_p + t_aux
+    x[X.int_governor] = min(max(t_p + t_aux, 0.0), P.ctl.gov_max_nm)
     # first gear's clutches applied, pistons at the plates, at line pressure
     for cl in range(ncl):
         if P.gb.clutch_mask[g0, cl] == 1:
-            s[K.S_CL0 + K.S_PER_CL * cl] = 1
-            s[K.S_CL0 + K.S_PER_CL * cl + 1] = PROFILE_LINE
-            x[K.X_CL0 + K.X_PER_CL * cl] = P.gb.cl[cl, CL_STROKE]
-    acc[K.A_NEG_MIN0:K.A_NEG_MIN0 + len(K.LOSS_TERMS)] = 0.0
+            s[block(len(S), len(SC), cl, SC.cmd)] = 1
+            s[block(len(S), len(SC), cl, SC.profile)] = PROFILE_LINE
+            x[block(len(X), len(XC), cl, XC.piston_pos)] = P.gb.cl[cl, CL_STROKE]
+    acc[A_NEG_MIN0:A_NEG_MIN0 + len(LOSS_TERMS)] = 0.0
     return x, s, acc
 
 
@@ -104,14 +106,14 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
     x, s, acc = initial_state(c)
     x0 = x.copy()
     ev = np.zeros((EVENT_CAPACITY, K.EV_COLS))
-    ncols = K.L_CL0 + K.L_PER_CL * len(c.clutch_names)
-    scratch = np.zeros((2, len(c.clutch_names)))
+    ncols = log_width(len(c.clutch_names))
+    w = np.zeros(ncols)  # the step record: one log row, written by the kernel's phases
     kept: list[np.ndarray] = []
     ev_done = 0
 
     def deliver(rows: np.ndarray) -> None:
         nonlocal ev_done
-        n = int(s[K.S_NEV])
+        n = int(s[S.n_events])
         if sink is not None:
             sink(rows, ev[ev_done:n])
         else:
@@ -119,22 +121,23 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
         ev_done = n
 
     total = c.n_steps * P.dt_s
-    for k0 in range(0, c.n_steps, SEGMENT_STEPS):
-        k1 = min(k0 + SEGMENT_STEPS, c.n_steps)
+    seg = -(-SEGMENT_STEPS // P.coarse_steps) * P.coarse_steps  # segment ends on the long-step grid
+    for k0 in range(0, c.n_steps, seg):
+        k1 = min(k0 + seg, c.n_steps)
         log = np.empty((n_log_rows(k0, k1, P.log_every), ncols))
-        status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, scratch)
+        status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
         if status != K.OK:
-            k = int(s[K.S_FAULT_STEP])
+            k = int(s[S.fault_step])
             deliver(log[:n_log_rows(k0, k + 1, P.log_every)])
             raise fault(c, status, k, x, s)
         deliver(log)
         if progress is not None:
             progress(k1 * P.dt_s, total)
-    if s[K.S_SQ_ACTIVE] == 1 and x[K.X_SQ_TAIL] >= 0.0:
+    if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
         K.emit_shift_quality(ev, x, s, P.t0_s + c.n_steps * P.dt_s)  # the run ended inside a shift's window
         deliver(np.empty((0, ncols)))
-    n_ev = int(s[K.S_NEV])
-    res = SimResult(c, x0, x, s, acc, ev[:n_ev].copy(), int(s[K.S_EVDROP]), c.n_steps * P.dt_s)
+    n_ev = int(s[S.n_events])
+    res = SimResult(c, x0, x, s, acc, ev[:n_ev].copy(), int(s[S.events_dropped]), c.n_steps * P.dt_s)
     if sink is None:
         res.log = np.concatenate(kept) if kept else np.empty((0, ncols))
     return res
@@ -142,12 +145,12 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
 
 def state_dict(x: np.ndarray, s: np.ndarray) -> dict[str, float]:
     return {
-        "spd_engine_rpm": x[K.X_WE] * 30 / math.pi,
-        "trq_engine_nm": x[K.X_TE],
-        "spd_turbine_rpm": x[K.X_WT] * 30 / math.pi,
-        "spd_vehicle_mps": x[K.X_V],
-        "gear": float(s[K.S_GEAR] + 1),
-        "shift_phase": float(s[K.S_PHASE]),
+        "spd_engine_rpm": x[X.spd_engine] * 30 / math.pi,
+        "trq_engine_nm": x[X.trq_engine],
+        "spd_turbine_rpm": x[X.spd_turbine] * 30 / math.pi,
+        "spd_vehicle_mps": x[X.spd_vehicle],
+        "gear": float(s[S.gear] + 1),
+        "shift_phase": float(s[S.phase]),
     }
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from hdpt import __version__
 from hdpt.compile import MPH, RPM, compile_run
 from hdpt.errors import SimulationFault, UsageError
-from hdpt.sim import kernel as K
+from hdpt.sim.layout import LOG
 from hdpt.sim.run import simulate
 from hdpt.spec import Cycle, Schedule, Vehicle
 from hdpt.study.fit import bin_by_speed, first_crossing, fit_line
@@ -88,12 +88,12 @@ def ramp_run(vehicle: Vehicle, alpha_deg: float, accel_mph_per_s: float, gear: i
     except SimulationFault as exc:
         nan = np.full(len(grid), np.nan)
         return nan, nan, f"gear {gear}, {accel_mph_per_s:g} mph/s: {exc}"
-    v = log[:, K.L_V] / MPH
+    v = log[:, LOG.spd_vehicle_mps] / MPH
     # compare gears only where this gear follows the ramp with pedal to spare, past the launch
-    follows = (np.abs(log[:, K.L_VT] - log[:, K.L_V]) / MPH <= s.tracking_tol_mph) & (log[:, K.L_THR] < 0.995)
+    follows = (np.abs(log[:, LOG.spd_target_mps] - log[:, LOG.spd_vehicle_mps]) / MPH <= s.tracking_tol_mph) & (log[:, LOG.pedal_throttle_frac] < 0.995)
     follows &= v >= LAUNCH_MPH
-    fuel_b = bin_by_speed(v[follows], log[follows, K.L_FUELR] * 3600.0, grid)
-    pedal_b = bin_by_speed(v[follows], log[follows, K.L_THR], grid)
+    fuel_b = bin_by_speed(v[follows], log[follows, LOG.fuel_rate_kgps] * 3600.0, grid)
+    pedal_b = bin_by_speed(v[follows], log[follows, LOG.pedal_throttle_frac], grid)
     # the last bins before the gear runs out of pedal mix in the fall-off: drop them
     ok = np.flatnonzero(np.isfinite(fuel_b))
     if len(ok):

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from hdpt.api import run
 from hdpt.cli import main
 from hdpt.errors import Interrupted
-from hdpt.sim import kernel as K
+from hdpt.sim.layout import LOG
 from tests.conftest import HD16T, ROOT, inputs_with, make_cycle
 
 SHORT = ROOT / "cycles" / "nycc.yaml"  # 598 s
@@ -135,7 +135,7 @@ def test_mcap_round_trip(tmp_path):
         reader = make_reader(fh)
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {"/driver", "/engine", "/converter", "/gearbox", "/vehicle", "/fuel", "/events"}
+        assert set(topics) == {"/driver", "/engine", "/converter", "/gearbox", "/vehicle", "/fuel", "/kernel", "/events"}
         schemas = {summary.schemas[c.schema_id].name for c in topics.values()}
         assert "foxglove.Log" in schemas
         for c in topics.values():
@@ -144,7 +144,7 @@ def test_mcap_round_trip(tmp_path):
             text = sch.data.decode()
             assert "$ref" not in text and "anyOf" not in text and "null" not in text
         assert all(ch.compression == "zstd" for ch in summary.chunk_indexes)
-        assert summary.statistics.message_count == 6 * len(mem) + summary.statistics.channel_message_counts[topics["/events"].id]
+        assert summary.statistics.message_count == (len(topics) - 1) * len(mem) + summary.statistics.channel_message_counts[topics["/events"].id]
         speeds, gears, events, times = [], [], [], []
         for _schema, channel, msg in reader.iter_messages(topics=["/vehicle", "/gearbox", "/events"]):
             d = json.loads(msg.data)
@@ -158,8 +158,8 @@ def test_mcap_round_trip(tmp_path):
                 events.append(d)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: json.loads(a.data) for a in reader.iter_attachments()}
-    assert np.allclose(speeds, mem[:, K.L_V], rtol=1e-6, atol=1e-12)
-    assert gears == mem[:, K.L_GEAR].astype(int).tolist()
+    assert np.allclose(speeds, mem[:, LOG.spd_vehicle_mps], rtol=1e-6, atol=1e-12)
+    assert gears == mem[:, LOG.gear].astype(int).tolist()
     # nanosecond log times: the run's wall-clock start plus simulated time
     assert np.diff(times).min() == 20_000_000 and 1.6e18 < times[0] < 4.1e18
     assert any("shift 1→2 started" in e["message"] for e in events) and all(e["level"] in (2, 3, 5) for e in events)

@@ -8,7 +8,7 @@ import pytest
 from hdpt.api import load_inputs, run
 from hdpt.compile import compile_run
 from hdpt.errors import SimulationFault, UsageError
-from hdpt.sim import kernel as K
+from hdpt.sim.layout import LOG
 from hdpt.sim.run import simulate
 from tests.conftest import CYCLES, VEHICLES, inputs_with, make_cycle, make_vehicle
 
@@ -37,7 +37,7 @@ def test_energy_audit_closes_every_vehicle_and_cycle(vehicle, cycle):
 def test_ftp75_uses_engine_braking_and_fuel_cut(hd16t_inputs):
     out = run(hd16t_inputs, log_rate_hz=10)
     assert out.summary["energy_audit"]["engine_work_negative_j"] < -1e5
-    assert out.result.log[:, K.L_CUT].max() == 1.0
+    assert out.result.log[:, LOG.fuel_cut].max() == 1.0
 
 
 def test_halving_the_step_changes_ftp75_fuel_by_under_half_a_percent(hd16t_inputs):
@@ -59,40 +59,40 @@ def test_a_5_ms_step_runs_and_a_10_ms_step_is_refused_for_the_converter(hd16t_in
 def test_a_shift_interrupts_torque_and_the_slip_goes_to_zero(hd16t_inputs):
     c = compile_run(hd16t_inputs.vehicle, make_cycle([0, 30, 60], [0, 12, 12]), hd16t_inputs.schedule, log_rate_hz=1000)
     log = simulate(c).log
-    gear, tgt, phase = log[:, K.L_GEAR], log[:, K.L_TGT], log[:, K.L_PHASE]
+    gear, tgt, phase = log[:, LOG.gear], log[:, LOG.gear_target], log[:, LOG.shift_phase]
     start = int(np.argmax(tgt != gear))  # first shift (1 -> 2)
     assert gear[start] == 1 and tgt[start] == 2
     end = start + int(np.argmax(phase[start:] == 0))
     during = slice(start, end)
-    t_in = log[during, K.L_TIN]
+    t_in = log[during, LOG.trq_gearbox_in_nm]
     # torque interruption: the path is open (zero clutch torque) while the on-coming clutch fills
     open_rows = np.flatnonzero(t_in == 0.0)
     assert len(open_rows) >= 40  # ≥ 40 ms at 1 kHz: release + apply delay + fill
-    assert log[start + open_rows[0], K.L_TOUT] == 0.0
+    assert log[start + open_rows[0], LOG.trq_gearbox_out_nm] == 0.0
     # then the on-coming clutch slips with growing capacity until the slip is gone
-    slip = np.abs(log[during, K.L_SLIP])
+    slip = np.abs(log[during, LOG.spd_slip_radps])
     assert slip.max() > 10 * RPM
     # at lock the slip is within the threshold or crossed zero during the last step
     assert slip[-1] < 0.05 * slip.max()
     assert np.all(np.diff(slip[-20:]) < 0)  # synchronising: the slip falls steadily to the lock
-    assert gear[end] == 2 and tgt[end] == 2 and log[end + 5, K.L_SLIP] == 0.0
+    assert gear[end] == 2 and tgt[end] == 2 and log[end + 5, LOG.spd_slip_radps] == 0.0
     # the turbine speed is tied to the wheels again after lock
     g = c.params.gb.ratio[1] * c.params.veh.final_ratio / c.params.veh.wheel_radius_m
-    assert log[end + 5, K.L_WT] == pytest.approx(g * log[end + 5, K.L_V], rel=1e-9)
+    assert log[end + 5, LOG.spd_turbine_radps] == pytest.approx(g * log[end + 5, LOG.spd_vehicle_mps], rel=1e-9)
 
 
 def test_stands_still_with_the_brake_held(hd16t_inputs):
     out = run(inputs_with(cycle=make_cycle([0, 120], [0, 0])), log_rate_hz=10)
     log = out.result.log
     assert out.summary["distance_km"] == 0.0
-    assert np.all(log[:, K.L_V] == 0.0) and np.all(log[:, K.L_BRK] > 0)
+    assert np.all(log[:, LOG.spd_vehicle_mps] == 0.0) and np.all(log[:, LOG.pedal_brake_frac] > 0)
     # the converter creeps (turbine stalled, pump loaded) but the engine holds idle
-    assert log[-1, K.L_WE] == pytest.approx(600 * RPM, rel=0.02)
+    assert log[-1, LOG.spd_engine_radps] == pytest.approx(600 * RPM, rel=0.02)
 
 
 def test_never_rolls_back_on_flat_ground(hd16t_inputs):
     out = run(hd16t_inputs, log_rate_hz=1000)
-    assert out.result.log[:, K.L_V].min() >= 0.0
+    assert out.result.log[:, LOG.spd_vehicle_mps].min() >= 0.0
 
 
 def test_holds_on_a_grade_only_with_brake(hd16t_inputs):
@@ -104,7 +104,7 @@ def test_holds_on_a_grade_only_with_brake(hd16t_inputs):
     # rolling resistance
     no_brake = make_vehicle(lambda d: d["driver"].update(standstill_brake=0.0, hill_hold=False))
     log = run(inputs_with(vehicle=no_brake, cycle=hill), log_rate_hz=10).result.log
-    assert log[:, K.L_V].min() < -0.1
+    assert log[:, LOG.spd_vehicle_mps].min() < -0.1
 
 
 def test_more_mass_more_fuel(hd16t_inputs):
@@ -131,7 +131,7 @@ def test_engine_stall_stops_the_run_with_time_and_state(hd16t_inputs):
 def test_lockup_engages_and_audit_still_closes():
     veh = make_vehicle(lambda d: d["torque_converter"].update(lockup={"gears": [3, 4], "min_speed_ratio": 0.85, "min_engine_speed_rpm": 1000.0}))
     out = run(inputs_with(vehicle=veh), log_rate_hz=10)
-    assert out.result.log[:, K.L_LOCK].max() == 1.0
+    assert out.result.log[:, LOG.lockup].max() == 1.0
     assert abs(out.summary["energy_audit"]["residual_frac"]) < 1e-6
     base = run(inputs_with(), write_log=False).summary["energy_audit"]["converter_loss_j"]
     assert out.summary["energy_audit"]["converter_loss_j"] < base

@@ -15,14 +15,17 @@ from hdpt.api import load_inputs, run
 from hdpt.compile import compile_run
 from hdpt.errors import ConfigError
 from hdpt.sim import kernel as K
+from hdpt.sim.layout import A_NEG_MIN0, A_NEG_N0, LOG, LOGC, LS_CONV, LS_GEAR, A
 from hdpt.sim.run import simulate
 from hdpt.summary import shift_records
 from tests.conftest import HD16T, inputs_with, make_cycle, make_vehicle
 
 RPM = math.pi / 30
 MPH = 0.44704
-KEEP = [K.L_T, K.L_VT, K.L_THR, K.L_BRK, K.L_WE, K.L_TE, K.L_CUT, K.L_SR, K.L_TP, K.L_TT, K.L_WT, K.L_LOCK, K.L_GEAR,
-        K.L_TGT, K.L_PHASE, K.L_V, K.L_A, K.L_GRADE, K.L_FRR, K.L_FAERO, K.L_FUELR, K.L_PAUX]
+KEEP = [LOG.time_s, LOG.spd_target_mps, LOG.pedal_throttle_frac, LOG.pedal_brake_frac, LOG.spd_engine_radps, LOG.trq_engine_nm,
+        LOG.fuel_cut, LOG.speed_ratio, LOG.trq_pump_nm, LOG.trq_turbine_nm, LOG.spd_turbine_radps, LOG.lockup, LOG.gear,
+        LOG.gear_target, LOG.shift_phase, LOG.spd_vehicle_mps, LOG.acc_vehicle_mps2, LOG.grade_frac, LOG.frc_rolling_n,
+        LOG.frc_aero_n, LOG.fuel_rate_kgps, LOG.pwr_accessory_w]
 COL = {c: i for i, c in enumerate(KEEP)}
 
 
@@ -33,7 +36,7 @@ class Log1kHz:
         self.inputs = load_inputs(HD16T)
         self.compiled = compile_run(self.inputs.vehicle, self.inputs.cycle, self.inputs.schedule, log_rate_hz=1000)
         ncl = len(self.compiled.clutch_names)
-        cl_cols = [K.L_CL0 + K.L_PER_CL * c + j for c in range(ncl) for j in range(2)]  # pressure, position
+        cl_cols = [len(LOG) + len(LOGC) * c + j for c in range(ncl) for j in range(2)]  # pressure, position
         parts, cl_parts = [], []
 
         def sink(rows, _events):
@@ -55,7 +58,7 @@ def ftp():
 
 
 def test_every_piston_fills_and_returns_over_many_steps(ftp):
-    t = ftp[K.L_T]
+    t = ftp[LOG.time_s]
     stroke = ftp.compiled.params.gb.cl[0, 4]
     fills, returns = [], []
     for c in range(ftp.clutch.shape[1]):
@@ -74,10 +77,10 @@ def test_every_piston_fills_and_returns_over_many_steps(ftp):
 
 
 def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
-    t, gear, tgt = ftp[K.L_T], ftp[K.L_GEAR], ftp[K.L_TGT]
+    t, gear, tgt = ftp[LOG.time_s], ftp[LOG.gear], ftp[LOG.gear_target]
     starts = np.flatnonzero((tgt[1:] != gear[1:]) & (tgt[:-1] == gear[:-1])) + 1
     ends = np.flatnonzero(np.diff(gear) != 0) + 1  # the logged gear changes at lock
-    assert len(starts) == len(ends) == ftp.result.acc[K.A_SHIFTS] == len(ftp.shifts)
+    assert len(starts) == len(ends) == ftp.result.acc[A.shifts] == len(ftp.shifts)
     durations = t[ends] - t[starts]
     assert durations.min() >= 0.3
     assert durations == pytest.approx([r["duration_s"] for r in ftp.shifts], abs=1.5e-3)
@@ -86,23 +89,23 @@ def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
 
 
 def test_brake_does_not_chatter_and_tracking_holds(ftp):
-    brake_on = ftp[K.L_BRK] > 0
+    brake_on = ftp[LOG.pedal_brake_frac] > 0
     toggles = int(np.sum(brake_on[1:] != brake_on[:-1]))
     assert toggles <= 500
-    assert toggles == ftp.result.acc[K.A_BRK_TOGGLES]
+    assert toggles == ftp.result.acc[A.brake_toggles]
     # step-to-step pedal changes are bounded by the pedal rates, not by the step
     drv = ftp.compiled.params.drv
-    assert np.abs(np.diff(ftp[K.L_BRK])).max() <= drv.brk_rate_per_s * 1e-3 + 1e-12
-    assert np.abs(np.diff(ftp[K.L_THR])).max() <= drv.thr_rate_per_s * 1e-3 + 1e-12
-    assert np.all(ftp[K.L_THR] * ftp[K.L_BRK] == 0.0)
-    err = ftp[K.L_VT] - ftp[K.L_V]
+    assert np.abs(np.diff(ftp[LOG.pedal_brake_frac])).max() <= drv.brk_rate_per_s * 1e-3 + 1e-12
+    assert np.abs(np.diff(ftp[LOG.pedal_throttle_frac])).max() <= drv.thr_rate_per_s * 1e-3 + 1e-12
+    assert np.all(ftp[LOG.pedal_throttle_frac] * ftp[LOG.pedal_brake_frac] == 0.0)
+    err = ftp[LOG.spd_target_mps] - ftp[LOG.spd_vehicle_mps]
     assert math.sqrt(np.mean(err**2)) <= 0.65
-    assert ftp.result.acc[K.A_VIOL_S] == 0.0
+    assert ftp.result.acc[A.viol_s] == 0.0
 
 
 def test_coast_downshifts_change_the_acceleration_by_under_1_mps2(ftp):
-    t = ftp[K.L_T]
-    a = np.convolve(ftp[K.L_A], np.ones(100) / 100, mode="same")  # 100 ms mean of the logged acceleration
+    t = ftp[LOG.time_s]
+    a = np.convolve(ftp[LOG.acc_vehicle_mps2], np.ones(100) / 100, mode="same")  # 100 ms mean of the logged acceleration
     coast = [r for r in ftp.shifts if r["type"] == "coast_downshift"]
     assert len(coast) >= 20
     for r in coast:
@@ -120,15 +123,15 @@ def test_shift_quality_within_published_ranges(ftp):
         assert r["slip_energy_j"] >= 0.0
         assert r["peak_jerk_mps3"] < 20.0, r
     q = ftp.result
-    assert q.acc[K.A_HANDOVERS] > 0
+    assert q.acc[A.handovers] > 0
 
 
 def test_fuel_recomputed_from_the_map(ftp):
     fm = ftp.inputs.vehicle.engine.fuel_map
     grid = np.asarray(fm.fuel_g_per_s) / 1000.0
     interp = RegularGridInterpolator((np.asarray(fm.speed_rpm), np.asarray(fm.torque_nm)), grid)
-    n = np.clip(ftp[K.L_WE] / RPM, fm.speed_rpm[0], fm.speed_rpm[-1])
-    tq = ftp[K.L_TE]
+    n = np.clip(ftp[LOG.spd_engine_radps] / RPM, fm.speed_rpm[0], fm.speed_rpm[-1])
+    tq = ftp[LOG.trq_engine_nm]
     pos = tq > 0
     q = np.zeros_like(tq)
     q[pos] = interp(np.column_stack([n[pos], np.clip(tq[pos], 0, fm.torque_nm[-1])]))
@@ -136,40 +139,40 @@ def test_fuel_recomputed_from_the_map(ftp):
     zero = interp(np.column_stack([n, np.zeros_like(n)]))
     neg = ~pos
     q[neg] = zero[neg] * np.clip((tq[neg] - mot[neg]) / -mot[neg], 0.0, 1.0)  # motoring → 0 N·m, linear
-    q[ftp[K.L_CUT] == 1] = 0.0
-    assert ftp[K.L_FUELR] == pytest.approx(q, rel=1e-9, abs=1e-12)
-    assert np.sum(q) * 1e-3 == pytest.approx(ftp.result.acc[K.A_FUEL_KG], rel=1e-9)
+    q[ftp[LOG.fuel_cut] == 1] = 0.0
+    assert ftp[LOG.fuel_rate_kgps] == pytest.approx(q, rel=1e-9, abs=1e-12)
+    assert np.sum(q) * 1e-3 == pytest.approx(ftp.result.acc[A.fuel_kg], rel=1e-9)
 
 
 def test_road_loads_recomputed_from_the_speed(ftp):
     b = ftp.inputs.vehicle.body
-    v = ftp[K.L_V]
-    th = np.arctan(ftp[K.L_GRADE])
+    v = ftp[LOG.spd_vehicle_mps]
+    th = np.arctan(ftp[LOG.grade_frac])
     f_roll = b.mass_kg * b.gravity_mps2 * b.rolling_resistance_coefficient * np.cos(th)
     f_aero = 0.5 * b.air_density_kg_per_m3 * b.drag_area_m2 * v * np.abs(v)
-    assert ftp[K.L_FRR] == pytest.approx(f_roll, rel=1e-12)
-    assert ftp[K.L_FAERO] == pytest.approx(f_aero, rel=1e-12)
+    assert ftp[LOG.frc_rolling_n] == pytest.approx(f_roll, rel=1e-12)
+    assert ftp[LOG.frc_aero_n] == pytest.approx(f_aero, rel=1e-12)
     # energies from the logged speed against the audit (left-point vs mid-step speeds: 0.1 %)
     audit = run(ftp.inputs, write_log=False).summary["energy_audit"]
     assert np.sum(f_aero * v) * 1e-3 == pytest.approx(audit["aero_drag_j"], rel=1e-3)
     moving = v > 0
     assert np.sum(f_roll[moving] * v[moving]) * 1e-3 == pytest.approx(audit["rolling_resistance_j"], rel=2e-3)
     aux = ftp.inputs.vehicle.engine.accessory_load.power_kw[0] * 1000.0
-    assert ftp[K.L_PAUX] == pytest.approx(aux, rel=1e-12)
+    assert ftp[LOG.pwr_accessory_w] == pytest.approx(aux, rel=1e-12)
     assert audit["accessory_j"] == pytest.approx(aux * 1874.0, rel=1e-3)
 
 
 def test_converter_law_at_logged_samples(ftp):
     tc = ftp.inputs.vehicle.torque_converter
-    w_p, w_t = ftp[K.L_WE], ftp[K.L_WT]
+    w_p, w_t = ftp[LOG.spd_engine_radps], ftp[LOG.spd_turbine_radps]
     i = w_t / w_p
-    m = (ftp[K.L_LOCK] == 0) & (i >= 0) & (i <= tc.speed_ratio[-1])
+    m = (ftp[LOG.lockup] == 0) & (i >= 0) & (i <= tc.speed_ratio[-1])
     c = np.interp(i[m], tc.speed_ratio, tc.input_torque_at_reference_nm) / (tc.reference_speed_rpm * RPM) ** 2
     k = np.interp(i[m], tc.speed_ratio, tc.torque_ratio)
     t_p = c * w_p[m] ** 2
-    assert ftp[K.L_TP][m] == pytest.approx(t_p, rel=1e-9, abs=1e-9)
-    assert ftp[K.L_TT][m] == pytest.approx(k * t_p, rel=1e-9, abs=1e-9)
-    loss = ftp[K.L_TP][m] * w_p[m] - ftp[K.L_TT][m] * w_t[m]
+    assert ftp[LOG.trq_pump_nm][m] == pytest.approx(t_p, rel=1e-9, abs=1e-9)
+    assert ftp[LOG.trq_turbine_nm][m] == pytest.approx(k * t_p, rel=1e-9, abs=1e-9)
+    loss = ftp[LOG.trq_pump_nm][m] * w_p[m] - ftp[LOG.trq_turbine_nm][m] * w_t[m]
     assert loss.min() >= -1e-6  # the converter never gives out more than it takes in
 
 
@@ -186,14 +189,14 @@ def _tampered(change):
 
 def test_sign_check_catches_a_gear_that_creates_energy():
     res = _tampered(lambda P: P._replace(gb=P.gb._replace(efficiency=P.gb.efficiency * 0 + 1.10)))
-    assert res.acc[K.A_NEG_N0 + K.LS_GEAR] > 1000
+    assert res.acc[A_NEG_N0 + LS_GEAR] > 1000
     ok = _tampered(lambda P: P)
-    assert ok.acc[K.A_NEG_N0:K.A_NEG_MIN0].sum() == 0
+    assert ok.acc[A_NEG_N0:A_NEG_MIN0].sum() == 0
 
 
 def test_sign_check_catches_a_converter_that_creates_energy():
     res = _tampered(lambda P: P._replace(tc=P.tc._replace(torque_ratio=P.tc.torque_ratio * 1.3)))
-    assert res.acc[K.A_NEG_N0 + K.LS_CONV] > 0 and res.acc[K.A_NEG_MIN0 + K.LS_CONV] < -100.0
+    assert res.acc[A_NEG_N0 + LS_CONV] > 0 and res.acc[A_NEG_MIN0 + LS_CONV] < -100.0
 
 
 def test_outside_check_catches_a_wrong_drag_area():
@@ -204,8 +207,8 @@ def test_outside_check_catches_a_wrong_drag_area():
                       c.clutch_names, c.gear_count)
     log = simulate(bad).log
     b = inputs.vehicle.body
-    v = log[:, K.L_V]
-    assert not np.allclose(log[:, K.L_FAERO], 0.5 * b.air_density_kg_per_m3 * b.drag_area_m2 * v * np.abs(v), rtol=1e-6)
+    v = log[:, LOG.spd_vehicle_mps]
+    assert not np.allclose(log[:, LOG.frc_aero_n], 0.5 * b.air_density_kg_per_m3 * b.drag_area_m2 * v * np.abs(v), rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------- grades, brakes, accessories
@@ -215,7 +218,7 @@ def test_outside_check_catches_a_wrong_drag_area():
 def test_launch_on_a_grade_does_not_roll_back(grade):
     cyc = make_cycle([0, 5, 15, 40], [0, 0, 5, 5], grade_frac=[grade] * 4)
     out = run(inputs_with(cycle=cyc), log_rate_hz=1000)
-    v = out.result.log[:, K.L_V]
+    v = out.result.log[:, LOG.spd_vehicle_mps]
     assert v.min() == 0.0 and v[-1] > 4.0
 
 
@@ -223,16 +226,16 @@ def test_full_pedal_on_25_percent_settles_in_one_gear():
     cyc = make_cycle([0, 2, 120], [0, 20, 20], grade_frac=[0.25] * 3)
     out = run(inputs_with(cycle=cyc), log_rate_hz=10)
     log = out.result.log
-    assert np.mean(log[log[:, K.L_T] > 20, K.L_THR]) > 0.99  # the driver is flat out
+    assert np.mean(log[log[:, LOG.time_s] > 20, LOG.pedal_throttle_frac]) > 0.99  # the driver is flat out
     assert out.summary["shift_count"] == 0  # 2nd cannot hold 25 %: no upshift, no hunting
-    assert log[-1, K.L_V] > 4.0
+    assert log[-1, LOG.spd_vehicle_mps] > 4.0
 
 
 def test_heavy_variant_holds_on_15_percent_and_a_weak_brake_is_refused():
     heavy = make_vehicle(lambda d: d["body"].update(mass_kg=80000.0))
     cyc = make_cycle([0, 5, 15, 40], [0, 0, 3, 3], grade_frac=[0.15] * 4)
     out = run(inputs_with(vehicle=heavy, cycle=cyc), log_rate_hz=10)
-    assert out.result.log[:, K.L_V].min() == 0.0  # too heavy to climb it, but held, no fault
+    assert out.result.log[:, LOG.spd_vehicle_mps].min() == 0.0  # too heavy to climb it, but held, no fault
     weak = make_vehicle(lambda d: d["body"].update(max_brake_deceleration_mps2=1.0))
     with pytest.raises(ConfigError, match=r"body.max_brake_deceleration_mps2.*cannot hold 16000 kg at rest on the 15.0 % grade"):
         run(inputs_with(vehicle=weak, cycle=cyc), write_log=False)
@@ -305,7 +308,7 @@ def test_pressing_the_accelerator_during_a_coast_downshift_switches_to_the_power
     down = [row for row in starts if row[3] < row[2]]
     assert len(down) == 1
     k = int(round((down[0][0] - c.params.t0_s) / c.params.dt_s))
-    assert log[k, K.L_THR] < 0.05  # commanded as a coast downshift ...
+    assert log[k, LOG.pedal_throttle_frac] < 0.05  # commanded as a coast downshift ...
     rec = next(r for r in shift_records(ev) if r["to_gear"] < r["from_gear"])
     assert rec["type"] == "power_on_downshift"  # ... finished on the power-on profile
     # without the switch (no pedal ever counts as power-on) the same shift slips far longer

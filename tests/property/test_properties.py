@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from hdpt.api import run
 from hdpt.cli import main
-from hdpt.sim import kernel as K
+from hdpt.sim.layout import LOG
 from tests.conftest import HD16T, ROOT, inputs_with, make_cycle, make_vehicle
 
 SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
@@ -71,10 +71,10 @@ def test_physics_holds_for_any_valid_vehicle_and_cycle(vehicle, cycle):
     s, log = out.summary, out.result.log
     assert np.isfinite(log).all()
     assert abs(s["energy_audit"]["residual_frac"]) < 1e-6
-    gears = log[:, K.L_GEAR]
+    gears = log[:, LOG.gear]
     assert gears.min() >= 1 and gears.max() <= len(vehicle.gearbox.gears) and np.all(gears == np.round(gears))
-    assert s["fuel_kg"] >= 0 and np.all(log[:, K.L_FUELR] >= 0)
-    assert np.all(np.diff(log[:, K.L_FUEL]) >= 0)
+    assert s["fuel_kg"] >= 0 and np.all(log[:, LOG.fuel_rate_kgps] >= 0)
+    assert np.all(np.diff(log[:, LOG.fuel_kg]) >= 0)
     assert s["distance_km"] >= 0
     # no dissipative term is negative at any step (the constitutive laws, not the bookkeeping)
     assert all(v["negative_steps"] == 0 for v in s["loss_sign_check"].values()), s["loss_sign_check"]
