@@ -180,6 +180,7 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
             raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
         except SimulationFault as fault:
             if log is not None:
+                assert stream is not None and mcap_final is not None  # the log is written only with both
                 log.event(fault.time_s, FATAL, str(fault), "hdpt")
                 log.finish({"fault": str(fault)})
                 stream.close()
@@ -195,6 +196,7 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
                              "schedule": str(inputs.schedule_path)}
         try:
             if log is not None:
+                assert stream is not None  # the log is written only to a stream
                 log.event(compiled.params.t0_s + res.duration_s, INFO,
                           f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
                 log.finish(flatten({k: v for k, v in summary.items() if k != "inputs"}))

@@ -127,7 +127,7 @@ def _settings(method: str, accelerations: str | None, hysteresis_mph: float, min
     from hdpt.errors import UsageError
     from hdpt.study.derive import ACCELERATIONS_MPH_PER_S, DeriveSettings
 
-    acc = ACCELERATIONS_MPH_PER_S
+    acc: tuple[float, ...] = ACCELERATIONS_MPH_PER_S
     if accelerations:
         try:
             acc = tuple(float(a) for a in accelerations.split(","))

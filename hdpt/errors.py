@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class HdptError(Exception):
     """Base class; ``exit_code`` is what the CLI exits with."""
@@ -44,6 +46,7 @@ class SimulationFault(HdptError):
     """A numerical fault in the kernel: NaN, engine stall, unstable step."""
 
     exit_code = 3
+    log_path: Path | None = None  # set by hdpt.api.run when it kept the log up to the fault
 
     def __init__(self, kind: str, time_s: float, state: dict[str, float], detail: str = ""):
         self.kind = kind

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from hdpt.errors import ConfigError
 from hdpt.spec.cycle import Cycle
@@ -31,7 +32,7 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
-def _message(err: dict) -> str:
+def _message(err: ErrorDetails) -> str:
     kind = err.get("type", "")
     if kind == "extra_forbidden":
         return "unknown key (not part of the schema; check the spelling)"
@@ -68,7 +69,7 @@ def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str
 def validate_doc(model: type[M], doc: LoadedYaml) -> M:
     if "schema_version" not in doc.data:
         # not an hdpt file at all: say so once, and echo none of its contents
-        kind = {Vehicle: "vehicle", Cycle: "cycle", Schedule: "schedule"}.get(model, "configuration")  # type: ignore[call-overload]
+        kind = {Vehicle: "vehicle", Cycle: "cycle", Schedule: "schedule"}.get(model, "configuration")
         raise ConfigError(str(doc.path), [("schema_version", doc.lines.get((), 1),
                                            f"missing: this is not an hdpt {kind} file (every hdpt file starts with "
                                            "schema_version: 1)")])

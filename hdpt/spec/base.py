@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,7 @@ def strictly_increasing(values: list[float], what: str) -> None:
             raise at_key(f"{what}.{i}", f"{what} must be strictly increasing, but {b:g} follows {a:g}")
 
 
-def same_length(named: dict[str, list | None]) -> None:
+def same_length(named: Mapping[str, Sequence[Any] | None]) -> None:
     lens = {k: len(v) for k, v in named.items() if v is not None}
     if len(set(lens.values())) > 1:
         raise ValueError("columns must have the same length, got " + ", ".join(f"{k}: {n}" for k, n in lens.items()))

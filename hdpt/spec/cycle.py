@@ -62,6 +62,7 @@ class Cycle(CsvBacked):
             return list(self.speed_mps)
         if self.speed_kmh is not None:
             return [v / 3.6 for v in self.speed_kmh]
+        assert self.speed_mph is not None  # the validator requires exactly one speed column
         return [v * 0.44704 for v in self.speed_mph]
 
     def grade_si(self) -> list[float]:

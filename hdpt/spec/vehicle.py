@@ -112,6 +112,7 @@ class FuelMap(Spec):
         if (self.fuel_g_per_s is None) == (self.bsfc_g_per_kwh is None):
             raise ValueError("give exactly one of fuel_g_per_s or bsfc_g_per_kwh")
         grid = self.fuel_g_per_s if self.fuel_g_per_s is not None else self.bsfc_g_per_kwh
+        assert grid is not None  # exactly one of the two was given (checked just above)
         name = "fuel_g_per_s" if self.fuel_g_per_s is not None else "bsfc_g_per_kwh"
         if len(grid) != len(self.speed_rpm):
             raise ValueError(f"{name} has {len(grid)} rows, expected one per speed ({len(self.speed_rpm)})")
@@ -441,9 +442,9 @@ class Gearbox(Spec):
                                  f"{name}: the piston needs more than {touch_n / c.piston_area_m2 / 1e5:.2f} bar to reach the plates "
                                  f"(preload + spring at full stroke over the piston area)")
         for gi, g in enumerate(self.gears):
-            for c in g.clutches:
-                if c not in self.clutches:
-                    raise at_key(f"gears.{gi}.clutches", f"gear {gi + 1} names clutch {c!r}, which is not in clutches ({', '.join(self.clutches)})")
+            for cname in g.clutches:
+                if cname not in self.clutches:
+                    raise at_key(f"gears.{gi}.clutches", f"gear {gi + 1} names clutch {cname!r}, which is not in clutches ({', '.join(self.clutches)})")
             if len(set(g.clutches)) != len(g.clutches):
                 raise ValueError(f"gear {gi + 1} names a clutch twice")
         ratios = [g.ratio for g in self.gears]
@@ -489,6 +490,7 @@ class Body(Spec):
         """Service brake force at full pedal, N."""
         if self.max_brake_force_n is not None:
             return float(self.max_brake_force_n)
+        assert self.max_brake_deceleration_mps2 is not None  # exactly one of the two is given (checked above)
         return float(self.max_brake_deceleration_mps2) * self.mass_kg
 
 

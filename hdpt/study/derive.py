@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -85,6 +85,7 @@ def ramp_run(vehicle: Vehicle, alpha_deg: float, accel_mph_per_s: float, gear: i
     grid = _grid(s)
     try:
         log = simulate(c).log
+        assert log is not None  # without a sink, simulate keeps the rows in memory
     except SimulationFault as exc:
         nan = np.full(len(grid), np.nan)
         return nan, nan, f"gear {gear}, {accel_mph_per_s:g} mph/s: {exc}"
@@ -207,7 +208,9 @@ def max_upshift_mph(vehicle: Vehicle, from_gear: int) -> float:
 def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: DeriveSettings, vehicle_sha256: str = "",
                    vehicle_file: str = "") -> Derivation:
     ng = len(vehicle.gearbox.gears)
-    points, fits, lines = [], [], []
+    points: list[dict[str, Any]] = []
+    fits: list[dict[str, Any]] = []
+    lines: list[dict[str, Any]] = []
     for g in range(1, ng):
         pts = []
         for ai, a in enumerate(s.accelerations_mph_per_s):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def first_crossing(speed: np.ndarray, fuel_low: np.ndarray, fuel_high: np.ndarray) -> float | None:
@@ -29,7 +30,7 @@ def first_crossing(speed: np.ndarray, fuel_low: np.ndarray, fuel_high: np.ndarra
     return float(v[i] + f * (v[i + 1] - v[i]))
 
 
-def fit_line(pedal: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
+def fit_line(pedal: ArrayLike, speed: ArrayLike) -> tuple[float, float]:
     """Least-squares line speed = intercept + slope · pedal; a single point (or one pedal) gives a flat line."""
     pedal = np.asarray(pedal, float)
     speed = np.asarray(speed, float)

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 from functools import lru_cache
 from multiprocessing import active_children, get_context
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import yaml
 
@@ -200,6 +200,8 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
             # stopping early: ask the workers to stop too (each ends its run at the next segment,
             # removing its temporary files), instead of waiting for their tasks to finish
             for proc in active_children():
+                if proc.pid is None:  # not started: nothing to stop (an active child always has one)
+                    continue
                 with contextlib.suppress(OSError):
                     os.kill(proc.pid, signal.SIGTERM)
             raise
@@ -294,7 +296,7 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
     tasks = [(str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None,
               f"{veh.name}-{n}-a{a:g}_derived") for a in alphas for c, n in zip(cycles, cyc_names)]
     results = pool_map(_run_task, tasks, jobs, tick)
-    out = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
+    out: dict[str, Any] = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
     for ci, name in enumerate(cyc_names):
         rows = [results[ai * len(cycles) + ci] for ai in range(len(alphas))]
         fuel = [r["fuel_kg"] for r in rows]
@@ -335,7 +337,7 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
     results = pool_map(_run_task, tasks, jobs, progress)
     by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
     base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
-    out = {
+    out: dict[str, Any] = {
         "vehicle": veh.name,
         "baseline": {"name": baseline.name, "alpha_deg": baseline.alpha_deg, "schedule": _sched_label(baseline),
                      "cycles": {n: {k: base_rows[n][k] for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count",
