@@ -36,8 +36,9 @@ def write_cycle(folder: Path, name: str, t, v) -> Path:
 
 def measure(cycle: Path, out: Path) -> dict:
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "hdpt", "run", "vehicles/hd16t.yaml", "--cycle", str(cycle), "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hdpt", "run", "vehicles/hd16t.yaml", "--cycle", str(cycle), "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"run on {cycle} failed")

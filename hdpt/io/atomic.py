@@ -30,8 +30,10 @@ def check_writable(out_dir: Path, needed_bytes: int = 0) -> None:
     if needed_bytes:
         free = shutil.disk_usage(out_dir).free
         if free < needed_bytes:
-            raise OutputError(f"output directory {out_dir} has {free / 1e6:.0f} MB free; this run needs about "
-                              f"{needed_bytes / 1e6:.0f} MB (lower --log-rate-hz or use --no-log)")
+            raise OutputError(
+                f"output directory {out_dir} has {free / 1e6:.0f} MB free; this run needs about "
+                f"{needed_bytes / 1e6:.0f} MB (lower --log-rate-hz or use --no-log)"
+            )
 
 
 def temp_path(final: Path) -> Path:

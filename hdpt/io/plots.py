@@ -106,6 +106,7 @@ def compare_figure(cmp: dict, path: Path) -> Path:
 
 # ----------------------------------------------------------------------------- hdpt plot LOG.mcap
 
+
 def read_log(path: Path, topics=("/driver", "/engine", "/vehicle", "/fuel", "/gearbox")) -> tuple[dict, dict]:
     """Columns per topic ({topic: {field: array}}) and the JSON attachments of an hdpt log."""
     from mcap.reader import make_reader

@@ -41,7 +41,7 @@ def _message(err: ErrorDetails) -> str:
     msg = err.get("msg", "invalid value")
     for prefix in ("Value error, ", "Assertion failed, "):
         if msg.startswith(prefix):
-            msg = msg[len(prefix):]
+            msg = msg[len(prefix) :]
     if "input" in err and kind not in ("model_type",) and not isinstance(err["input"], (dict, list)):
         msg += f" (got {err['input']!r})"
     return msg
@@ -58,7 +58,7 @@ def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str
         m = _AT_KEY.match(msg)
         if m:  # a validator named the key (see hdpt.spec.base.at_key)
             loc += tuple(int(x) if x.isdigit() else x for x in m.group(1).split("."))
-            msg = msg[m.end():]
+            msg = msg[m.end() :]
         where = _format_loc(loc)
         if len(where) > 80:
             where = where[:77] + "..."
@@ -70,9 +70,10 @@ def validate_doc(model: type[M], doc: LoadedYaml) -> M:
     if "schema_version" not in doc.data:
         # not an hdpt file at all: say so once, and echo none of its contents
         kind = {Vehicle: "vehicle", Cycle: "cycle", Schedule: "schedule"}.get(model, "configuration")
-        raise ConfigError(str(doc.path), [("schema_version", doc.lines.get((), 1),
-                                           f"missing: this is not an hdpt {kind} file (every hdpt file starts with "
-                                           "schema_version: 1)")])
+        raise ConfigError(
+            str(doc.path),
+            [("schema_version", doc.lines.get((), 1), f"missing: this is not an hdpt {kind} file (every hdpt file starts with schema_version: 1)")],
+        )
     try:
         return model.model_validate(doc.data, context={"base_dir": doc.path.parent})
     except ValidationError as exc:

@@ -117,8 +117,7 @@ class CsvBacked(Spec):
     The CSV's header names must be the column keys of the table; other CSV columns are ignored.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False,
-                              json_schema_extra=_columns_optional_in_schema)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False, json_schema_extra=_columns_optional_in_schema)
 
     @model_validator(mode="before")
     @classmethod
@@ -136,8 +135,10 @@ class CsvBacked(Spec):
             # none of the header is ours: do not echo it (the file may not be a table at all)
             raise ValueError(f"{rel}: its header names none of this table's columns ({', '.join(sorted(known))})")
         if unknown:
-            raise ValueError(f"{rel}: column {_short(unknown[0])!r} is not a key of this table (its columns: "
-                             f"{', '.join(sorted(known))}); a misspelt column would otherwise be ignored")
+            raise ValueError(
+                f"{rel}: column {_short(unknown[0])!r} is not a key of this table (its columns: "
+                f"{', '.join(sorted(known))}); a misspelt column would otherwise be ignored"
+            )
         twice = [c for c in cols if c in data]
         if twice:
             raise ValueError(f"{rel}: column {twice[0]!r} is given both inline and in the CSV; give the table in one place")

@@ -18,9 +18,7 @@ class FixedGear(Spec):
 class EngineSpeedSchedule(Spec):
     """Shift on a shaft speed: upshift g→g+1 above upshift_rpm[g-1], downshift below downshift_rpm[g-2]."""
 
-    signal: Literal["turbine", "engine"] = Field(
-        "turbine", description="Speed compared with the thresholds: gearbox input (default) or engine (literal paper)"
-    )
+    signal: Literal["turbine", "engine"] = Field("turbine", description="Speed compared with the thresholds: gearbox input (default) or engine (literal paper)")
     upshift_rpm: list[float] = Field(..., min_length=1, description="Upshift speed for 1→2, 2→3, …, rpm")
     downshift_rpm: list[float] = Field(..., min_length=1, description="Downshift speed for 2→1, 3→2, …, rpm")
 
@@ -86,8 +84,12 @@ class Schedule(Spec):
     min_upshift_speed_mph: float = Field(0.0, ge=0, le=100, description="Never upshift below this vehicle speed, mph")
     allow_skips: bool = Field(False, description="Allow shifts of more than one gear at a time")
     upshift_force_reserve_pct: float = Field(
-        10.0, ge=0, le=200, description="Grade logic: no upshift unless the next gear's full-load tractive force exceeds the "
-        "present road load (grade + rolling + aero) by this margin, %")
+        10.0,
+        ge=0,
+        le=200,
+        description="Grade logic: no upshift unless the next gear's full-load tractive force exceeds the "
+        "present road load (grade + rolling + aero) by this margin, %",
+    )
     fixed: FixedGear | None = Field(None, description="Parameters of kind fixed")
     engine_speed: EngineSpeedSchedule | None = Field(None, description="Parameters of kind engine_speed")
     speed_throttle: SpeedThrottleSchedule | None = Field(None, description="Parameters of kind speed_throttle")

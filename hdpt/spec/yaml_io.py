@@ -34,8 +34,9 @@ def _record_lines(root: yaml.Node, out: dict[tuple, int]) -> None:
         node, path = stack.pop()
         count += 1
         if count > MAX_YAML_VALUES:
-            raise YamlLimit(node.start_mark.line + 1, f"more than {MAX_YAML_VALUES:,} values after expanding "
-                            "aliases (anchors referenced over and over); refused")
+            raise YamlLimit(
+                node.start_mark.line + 1, f"more than {MAX_YAML_VALUES:,} values after expanding aliases (anchors referenced over and over); refused"
+            )
         out.setdefault(path, node.start_mark.line + 1)
         if isinstance(node, yaml.MappingNode):
             seen: set[str] = set()
@@ -76,8 +77,10 @@ def read_limited(path: Path, what: str = "file", limit: int = MAX_FILE_BYTES) ->
     if not _stat.S_ISREG(st.st_mode):
         raise ValueError(f"{what} {path} is not a regular file")
     if st.st_size > limit:
-        raise ValueError(f"{what} {path} is {st.st_size / 2**20:.1f} MiB, over the {limit / 2**20:g} MiB limit"
-                         + (" (put large tables in a CSV next to it)" if limit == MAX_YAML_BYTES else ""))
+        raise ValueError(
+            f"{what} {path} is {st.st_size / 2**20:.1f} MiB, over the {limit / 2**20:g} MiB limit"
+            + (" (put large tables in a CSV next to it)" if limit == MAX_YAML_BYTES else "")
+        )
     with path.open("rb") as fh:
         data = fh.read(limit + 1)
     if len(data) > limit:
@@ -139,7 +142,6 @@ def load_yaml(path: str | Path) -> LoadedYaml:
     if not isinstance(data, dict):
         hint = ""
         if path.suffix.lower() == ".csv":
-            hint = (" — this looks like a CSV table: wrap it in a cycle file (schema_version: 1, name: …, csv: "
-                    f"{path.name}) next to it, see cycles/*.yaml")
+            hint = f" — this looks like a CSV table: wrap it in a cycle file (schema_version: 1, name: …, csv: {path.name}) next to it, see cycles/*.yaml"
         raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level" + hint)])
     return LoadedYaml(path, data, lines)
