@@ -177,3 +177,69 @@ def test_fastwriter_bulk_path_writes_what_the_library_writes(monkeypatch):
     got = [(ch.id, m.log_time, m.sequence, m.data) for _, ch, m in reader.iter_messages()]
     assert got == [(int(c), int(t), k, b'{"x":%d}' % k) for k, (c, t) in enumerate(zip(cids, times))]
     assert reader.get_summary().statistics.message_count == n
+
+
+# ----------------------------------------------------------------------------- hdpt.units
+
+PAIRS = [
+    ("rpm_to_radps", "radps_to_rpm", "RPM"),
+    ("mph_to_mps", "mps_to_mph", "MPH"),
+    ("kmh_to_mps", "mps_to_kmh", "KMH"),
+    ("bar_to_pa", "pa_to_bar", "BAR"),
+    ("kw_to_w", "w_to_kw", "KW"),
+    ("kwh_to_j", "j_to_kwh", "KWH"),
+    ("pct_to_frac", "frac_to_pct", "PERCENT"),
+    ("deg_to_rad", "rad_to_deg", "DEGREE"),
+    ("per_h_to_per_s", "per_s_to_per_h", None),
+    ("ms_to_s", "s_to_ms", "MS"),
+    ("km_to_m", "m_to_km", "KM"),
+    ("g_to_kg", "kg_to_g", "GRAM"),
+    ("g_per_kwh_to_kg_per_j", "kg_per_j_to_g_per_kwh", "G_PER_KWH"),
+]
+
+
+@pytest.mark.parametrize("to_si, from_si, unit", PAIRS, ids=[p[0] for p in PAIRS])
+def test_units_round_trip_and_agree_with_the_constant(to_si, from_si, unit):
+    from hdpt import units
+
+    f, g = getattr(units, to_si), getattr(units, from_si)
+    xs = np.array([-1234.5, -1.0, 0.0, 1e-9, 0.3, 1.0, 7.25, 600.0, 2100.0, 1e6])
+    assert g(f(xs)) == pytest.approx(xs, rel=1e-15, abs=0.0)
+    assert f(g(xs)) == pytest.approx(xs, rel=1e-15, abs=0.0)
+    assert [f(float(x)) for x in xs] == f(xs).tolist()  # floats and arrays alike
+    if unit is not None:
+        assert f(xs) == pytest.approx(xs * getattr(units, unit), rel=1e-15, abs=0.0)
+
+
+def test_units_known_values():
+    import math
+
+    from hdpt import units as u
+
+    assert u.mph_to_mps(1.0) == 0.44704 == u.MPH  # exact by definition
+    assert u.mph_to_mps(60.0) == pytest.approx(26.8224, rel=1e-15)
+    assert u.kmh_to_mps(36.0) == 10.0 and u.mps_to_kmh(10.0) == 36.0
+    assert u.MPH * u.HOUR / u.KM == pytest.approx(u.KM_PER_MILE, rel=1e-15)  # 1 mph = 1.609344 km/h
+    assert u.rpm_to_radps(60.0) == pytest.approx(2 * math.pi, rel=1e-15)  # one revolution per second
+    assert u.radps_to_rpm(math.pi) == pytest.approx(30.0, rel=1e-15)
+    assert u.bar_to_pa(13.0) == 1.3e6 and u.pa_to_bar(2.5e5) == 2.5
+    assert u.kw_to_w(290.0) == 290e3 and u.w_to_kw(1500.0) == 1.5
+    assert u.j_to_kwh(3.6e6) == 1.0 and u.j_to_kj(2500.0) == 2.5
+    assert u.pct_to_frac(50.0) == 0.5 and u.frac_to_pct(0.25) == 25.0
+    assert u.deg_to_rad(65.0) == math.radians(65.0) and u.rad_to_deg(1.0) == math.degrees(1.0)
+    assert u.deg_to_rad(180.0) == pytest.approx(math.pi, rel=1e-15)
+    assert u.per_s_to_per_h(0.01) == pytest.approx(36.0, rel=1e-15)  # fuel 0.01 kg/s = 36 kg/h
+    assert u.s_to_ms(1e-3) == 1.0 and u.ms_to_s(5.0) == 0.005
+    assert u.m_to_km(1609.344) == u.KM_PER_MILE and u.km_to_miles(u.KM_PER_MILE) == 1.0
+    assert u.l_to_us_gallons(u.L_PER_US_GALLON) == 1.0
+    assert u.kg_to_g(1.5) == 1500.0 and u.g_to_kg(832.0) == 0.832
+    # BSFC: 200 g/kWh is 200 g per 3.6 MJ
+    assert u.g_per_kwh_to_kg_per_j(200.0) == pytest.approx(0.2 / 3.6e6, rel=1e-15)
+
+
+def test_units_match_the_constants_of_hdpt_compile():
+    """hdpt.compile (being rewritten) still defines its own; until it imports them, they must agree exactly."""
+    from hdpt import compile as c
+    from hdpt import units as u
+
+    assert (c.RPM, c.MPH, c.BAR) == (u.RPM, u.MPH, u.BAR)
