@@ -27,6 +27,7 @@ from hdpt.sim import kernel as K
 from hdpt.sim.run import SimResult, simulate
 from hdpt.spec import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.summary import summarize
+from hdpt.units import j_to_kj, radps_to_rpm, s_to_ms
 
 LOG_BYTES_PER_ROW = 265  # measured: 24.6 MB for FTP-75's 93,700 rows at 50 Hz (zstd)
 
@@ -72,7 +73,7 @@ def file_sha256(path: Path) -> str:
 
 def _shift_quality_text(v: np.ndarray) -> str:
     return (f"shift quality {int(v[0])}→{int(v[1])} ({K.SHIFT_TYPE_NAMES[int(v[2])].replace('_', ' ')}): "
-            f"duration {v[3]:.3f} s, torque interruption {v[4]:.3f} s, slip energy {v[5] / 1000:.2f} kJ, "
+            f"duration {v[3]:.3f} s, torque interruption {v[4]:.3f} s, slip energy {j_to_kj(v[5]):.2f} kJ, "
             f"max |Δa| {v[6]:.2f} m/s², peak jerk {v[7]:.1f} m/s³")
 
 
@@ -82,7 +83,7 @@ EVENT_TEXT = {
     K.EV_LOCKUP_ON: (INFO, "converter", lambda v: f"lock-up engaged in gear {int(v[0])}"),
     K.EV_LOCKUP_OFF: (INFO, "converter", lambda v: f"lock-up released in gear {int(v[0])}"),
     K.EV_BREAKAWAY: (WARNING, "gearbox", lambda v: f"gear {int(v[0])} slips: {v[1]:.0f} N·m exceeds the clutch capacity"),
-    K.EV_MAP_OUT: (WARNING, "engine", lambda v: f"operating point outside the fuel map ({v[0] * 30 / np.pi:.0f} rpm, {v[1]:.0f} N·m), clamped"),
+    K.EV_MAP_OUT: (WARNING, "engine", lambda v: f"operating point outside the fuel map ({radps_to_rpm(v[0]):.0f} rpm, {v[1]:.0f} N·m), clamped"),
     K.EV_SHIFT_QUALITY: (INFO, "gearbox", _shift_quality_text),
 }
 
@@ -111,7 +112,7 @@ def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float =
     if alpha_deg is not None and alpha_deg != inputs.vehicle.engine_controller.alpha_deg:
         stem += f"-a{alpha_deg:.12g}"
     if dt_s != 1e-3:
-        stem += f"-dt{dt_s * 1e3:g}ms"
+        stem += f"-dt{s_to_ms(dt_s):g}ms"
     return stem
 
 
@@ -124,7 +125,7 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
     veh = inputs.vehicle
     alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
     if not math.isfinite(dt_s) or dt_s <= 0 or dt_s > 0.1:
-        raise UsageError(f"time step {dt_s * 1e3:g} ms is outside (0, 100] ms")
+        raise UsageError(f"time step {s_to_ms(dt_s):g} ms is outside (0, 100] ms")
     if not math.isfinite(log_rate_hz) or log_rate_hz < 0 or 0 < log_rate_hz < 1e-3 or log_rate_hz > 1e6:
         raise UsageError(f"log rate {log_rate_hz:g} Hz must be 0 (no rows) or within 0.001 Hz – 1 MHz")
     t0 = time.perf_counter()
@@ -157,7 +158,7 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
             stream = tmp.open("wb")
             log = RunLog(stream, start_ns=time.time_ns(), clutches=compiled.clutch_names,
                          config=_config_docs(inputs, alpha), run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
-            log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {dt_s * 1e3:g} ms")
+            log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {s_to_ms(dt_s):g} ms")
 
             def sink(rows: np.ndarray, events: np.ndarray) -> None:
                 log.write_rows(rows, describe_events(events))

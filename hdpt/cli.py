@@ -106,11 +106,12 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
+    from hdpt.units import ms_to_s
 
     inputs = api.load_inputs(vehicle, cycle, schedule)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
-        out = api.run(inputs, alpha_deg=alpha_deg, dt_s=dt_ms / 1e3, log_rate_hz=log_rate_hz, out_dir=out_dir,
+        out = api.run(inputs, alpha_deg=alpha_deg, dt_s=ms_to_s(dt_ms), log_rate_hz=log_rate_hz, out_dir=out_dir,
                       write_log=not no_log, progress=bar, strict=strict)
     finally:
         bar.close()

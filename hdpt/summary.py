@@ -9,10 +9,9 @@ import numpy as np
 from hdpt import __version__
 from hdpt.sim import kernel as K
 from hdpt.sim.run import SimResult
+from hdpt.units import frac_to_pct, j_to_kj, j_to_kwh, kg_to_g, km_to_m, km_to_miles, l_to_us_gallons, m_to_km, radps_to_rpm, s_to_ms
 
-MILE_KM = 1.609344
 MIN_DISTANCE_KM = 0.01  # below 10 m a per-distance fuel figure means nothing
-US_GALLON_L = 3.785411784
 
 
 def _kinetic(res: SimResult, x: np.ndarray) -> dict[str, float]:
@@ -102,7 +101,7 @@ def drivability(recs: list[dict], handovers: int) -> dict:
         "shifts_measured": len(recs),
         "shift_duration_p50_s": pct("duration_s", 50),
         "shift_duration_p95_s": pct("duration_s", 95),
-        "slip_energy_total_kj": float(sum(r["slip_energy_j"] for r in recs) / 1000.0),
+        "slip_energy_total_kj": float(j_to_kj(sum(r["slip_energy_j"] for r in recs))),
         "max_delta_acc_p95_mps2": pct("max_delta_acc_mps2", 95),
         "peak_jerk_p95_mps3": pct("peak_jerk_mps3", 95),
         "pedal_handovers": int(handovers),
@@ -123,7 +122,7 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
     P = res.compiled.params
     fuel_kg = float(a[K.A_FUEL_KG])
     fuel_l = fuel_kg / density_kg_per_l
-    dist_km = float(res.x[K.X_DIST]) / 1000.0
+    dist_km = m_to_km(float(res.x[K.X_DIST]))
     e_pos = float(a[K.A_E_ENG_POS])
     n = max(a[K.A_N], 1.0)
     gears = {str(g + 1): float(round(a[K.A_TGEAR0 + g], 6)) for g in range(res.compiled.gear_count)}
@@ -141,12 +140,12 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
         "fuel_l": fuel_l,
         # per-distance figures need a distance: standing still (or nearly) is a legitimate run
         "fuel_l_per_100km": fuel_l / dist_km * 100.0 if dist_km >= MIN_DISTANCE_KM else None,
-        "mpg_us": (dist_km / MILE_KM) / (fuel_l / US_GALLON_L) if dist_km >= MIN_DISTANCE_KM and fuel_l > 0 else None,
+        "mpg_us": km_to_miles(dist_km) / l_to_us_gallons(fuel_l) if dist_km >= MIN_DISTANCE_KM and fuel_l > 0 else None,
         "per_distance_note": "" if dist_km >= MIN_DISTANCE_KM else
-        f"distance {dist_km * 1000:.3g} m is below {MIN_DISTANCE_KM * 1000:g} m: no per-distance fuel figures",
-        "avg_bsfc_g_per_kwh": fuel_kg * 1000.0 / (e_pos / 3.6e6) if e_pos > 0 else 0.0,
+        f"distance {km_to_m(dist_km):.3g} m is below {km_to_m(MIN_DISTANCE_KM):g} m: no per-distance fuel figures",
+        "avg_bsfc_g_per_kwh": kg_to_g(fuel_kg) / j_to_kwh(e_pos) if e_pos > 0 else 0.0,
         "distance_km": dist_km,
-        "target_distance_km": target_distance_m(res) / 1000.0,
+        "target_distance_km": m_to_km(target_distance_m(res)),
         "shift_count": int(a[K.A_SHIFTS]),
         "time_in_gear_s": gears,
         "speed_error_rms_mps": float(math.sqrt(a[K.A_ERR_SQ] / n)),
@@ -154,7 +153,7 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
         "trace_violation_s": float(a[K.A_VIOL_S]),
         "fuel_map_outside_s": float(a[K.A_OUT_S]),
         "fuel_map_worst_point": {
-            "speed_rpm": float(a[K.A_OUT_W] * 30 / math.pi),
+            "speed_rpm": float(radps_to_rpm(a[K.A_OUT_W])),
             "torque_nm": float(a[K.A_OUT_T]),
         },
         "events_dropped": int(res.events_dropped),
@@ -184,7 +183,7 @@ def format_table(s: dict) -> str:
     rows = [
         ("vehicle / cycle / schedule", f"{s['vehicle']} / {s['cycle']} / {s['schedule']}"),
         ("throttle slope α", f"{s['alpha_deg']:g}° (scale {s['alpha_scale_nm_per_rpm']:g} N·m/rpm)"),
-        ("step / duration", f"{s['dt_s'] * 1e3:g} ms / {s['duration_s']:.1f} s"),
+        ("step / duration", f"{s_to_ms(s['dt_s']):g} ms / {s['duration_s']:.1f} s"),
         ("fuel", f"{s['fuel_kg']:.4f} kg = {s['fuel_l']:.3f} L"),
         ("fuel economy", f"{s['fuel_l_per_100km']:.2f} L/100 km = {s['mpg_us']:.2f} mpg (US)"
          if s["fuel_l_per_100km"] is not None and s["mpg_us"] is not None else s["per_distance_note"] or "n/a"),
@@ -199,9 +198,9 @@ def format_table(s: dict) -> str:
         ("speed error rms / max", f"{s['speed_error_rms_mps']:.3f} / {s['speed_error_max_mps']:.3f} m/s"),
         ("outside ±2 mph / ±1 s", f"{s['trace_violation_s']:.1f} s"),
         ("outside fuel map", f"{s['fuel_map_outside_s']:.1f} s"),
-        ("engine work + / −", f"{e['engine_work_positive_j'] / 3.6e6:.3f} / {e['engine_work_negative_j'] / 3.6e6:.3f} kWh"),
-        ("accessories", f"{e['accessory_j'] / 3.6e6:.3f} kWh"),
-        ("energy residual", f"{e['residual_j']:.3g} J ({e['residual_frac'] * 100:.2e} % of positive engine work)"),
+        ("engine work + / −", f"{j_to_kwh(e['engine_work_positive_j']):.3f} / {j_to_kwh(e['engine_work_negative_j']):.3f} kWh"),
+        ("accessories", f"{j_to_kwh(e['accessory_j']):.3f} kWh"),
+        ("energy residual", f"{e['residual_j']:.3g} J ({frac_to_pct(e['residual_frac']):.2e} % of positive engine work)"),
         ("negative-loss steps", ", ".join(f"{k}: {v['negative_steps']}" for k, v in s["loss_sign_check"].items()
                                           if v["negative_steps"]) or "none"),
     ]

@@ -1,6 +1,7 @@
 """Build the shipped vehicle and cycle files from ../shared/reference-data and ../shared/cycles-data.
 
-Run once by a maintainer (``python tools/build_shipped_data.py``); the outputs are committed.
+Run once by a maintainer (``python tools/build_shipped_data.py``, with hdpt installed: it uses
+``hdpt.units``); the outputs are committed.
 Every number written is either copied from a public source file or computed here by a formula
 stated in the output file's ``source``/``provenance`` text.
 """
@@ -8,12 +9,13 @@ stated in the output file's ``source``/``provenance`` text.
 from __future__ import annotations
 
 import csv
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+from hdpt.units import bar_to_pa, kw_to_w, per_h_to_per_s, rpm_to_radps, w_to_kw
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
@@ -67,7 +69,7 @@ def grid_fuel_map(speeds, torques, fuel_gph, torque_axis):
     for n in axis_n:
         sel = (speeds == n) & (np.asarray(torques) >= 0)
         t = np.asarray(torques)[sel]
-        q = np.asarray(fuel_gph)[sel] / 3600.0
+        q = per_h_to_per_s(np.asarray(fuel_gph)[sel])
         o = np.argsort(t)
         t, q = t[o], q[o]
         if len(t) >= 2:
@@ -90,7 +92,7 @@ def hd16t_engine():
     n_src, t_src, m_src = np.array(n_src), np.array(t_src), np.array(m_src)
     # rated point of the source: maximise power on the piecewise-linear curve (fine grid)
     nf = np.linspace(n_src[0], n_src[-1], 160001)
-    pf = nf * math.pi / 30 * np.interp(nf, n_src, t_src)
+    pf = rpm_to_radps(nf) * np.interp(nf, n_src, t_src)
     n_rated_src = float(nf[np.argmax(pf)])
     # target: idle 600, rated 2100, high idle 2400 (estimate) -- piecewise-linear speed map
     knots_src = [n_src[0], n_rated_src, n_src[-1]]
@@ -100,7 +102,7 @@ def hd16t_engine():
         return np.interp(n, knots_src, knots_dst)
 
     t_rated_src = float(np.interp(n_rated_src, n_src, t_src))
-    k_trq = 290e3 / (t_rated_src * 2100 * math.pi / 30)
+    k_trq = kw_to_w(290.0) / rpm_to_radps(t_rated_src * 2100)  # rated power over rated torque × speed
     # full-load / motoring points: every 5th published point plus the source rated point
     idx = list(range(0, len(n_src), 5))
     if idx[-1] != len(n_src) - 1:
@@ -119,7 +121,7 @@ def hd16t_engine():
     grid_dst = grid_src * power_ratio[:, None]
     torque_axis_dst = torque_axis_src * k_trq
 
-    pmax = float(np.max(fl_n * math.pi / 30 * fl_t)) / 1000
+    pmax = w_to_kw(float(np.max(rpm_to_radps(fl_n) * fl_t)))
     peak_t = float(np.max(fl_t))
     source = (
         "Derived from the VECTO generic 325 kW / 12.7 l engine (Class 5 tractor generic vehicle, files 325kW.vfld and "
@@ -201,7 +203,7 @@ def converter_doc(path: Path, scale: float, source: str, inertia: float):
 PISTON = {"area_m2": 0.025, "mass_kg": 2.0, "spring_n_per_m": 2.0e5, "preload_n": 2500.0, "stroke_m": 0.002,
           "fill_bar": 2.5, "fill_s": 0.15}
 # flow restriction from the fill time: B_O = (P_fill·A − preload)·t_fill / stroke (MODEL.md §12)
-PISTON["damping"] = round((PISTON["fill_bar"] * 1e5 * PISTON["area_m2"] - PISTON["preload_n"]) * PISTON["fill_s"] / PISTON["stroke_m"], -3)
+PISTON["damping"] = round((bar_to_pa(PISTON["fill_bar"]) * PISTON["area_m2"] - PISTON["preload_n"]) * PISTON["fill_s"] / PISTON["stroke_m"], -3)
 
 
 def clutch(area, surfaces, radius, ratio):
@@ -282,7 +284,7 @@ DRIVER = {
 # VECTO's standard auxiliaries for a class 3 rigid truck (12-16 t) in urban delivery, default
 # technologies (Declaration/VAUX tables): fan 516 W, steering pump 350 W, electric system 1,000 W,
 # pneumatic system 1,200 W, HVAC 150 W
-AUX_TRUCK_KW = round((516 + 350 + 1000 + 1200 + 150) / 1000, 2)
+AUX_TRUCK_KW = round(w_to_kw(516 + 350 + 1000 + 1200 + 150), 2)
 AUX_BUS_KW = 6.0
 
 HEADER = "# yaml-language-server: $schema=../schemas/vehicle.schema.json\n"
@@ -377,7 +379,7 @@ def build_hd16t():
 def build_bus():
     e = bus_engine()
     n, t, m = e["pts"]
-    pmax = float(np.max(n * math.pi / 30 * t)) / 1000
+    pmax = w_to_kw(float(np.max(rpm_to_radps(n) * t)))
     n_rated = float(n[np.argmax(n * t)])
     vecto = "derived from VECTO generic vehicle data, (c) European Commission, EUPL"
     doc = {

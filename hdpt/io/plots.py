@@ -7,7 +7,6 @@ with hdpt's own data.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import matplotlib
@@ -18,8 +17,7 @@ import numpy as np  # noqa: E402
 
 from hdpt import stop  # noqa: E402
 from hdpt.io import atomic  # noqa: E402
-
-MPH = 0.44704
+from hdpt.units import mps_to_mph, per_h_to_per_s, per_s_to_per_h, radps_to_rpm, rpm_to_radps, w_to_kw  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:
@@ -141,8 +139,8 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
     written = []
     # Figure 15: target and simulated speed
     fig, ax = plt.subplots(figsize=(10, 3.8))
-    ax.plot(d["t_s"], d["spd_target_mps"] / MPH, label="target", lw=1)
-    ax.plot(v["t_s"], v["spd_vehicle_mps"] / MPH, label="simulated", lw=1)
+    ax.plot(d["t_s"], mps_to_mph(d["spd_target_mps"]), label="target", lw=1)
+    ax.plot(v["t_s"], mps_to_mph(v["spd_vehicle_mps"]), label="simulated", lw=1)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("speed (mph)")
     ax.set_title(f"{stem}: target and simulated speed")
@@ -151,7 +149,7 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
     written.append(_save(fig, out_dir / f"{stem}.speed.png"))
     # Figure 16: fuel rate over time
     fig, ax = plt.subplots(figsize=(10, 3.8))
-    ax.plot(f["t_s"], f["fuel_rate_kgps"] * 3600, lw=0.8)
+    ax.plot(f["t_s"], per_s_to_per_h(f["fuel_rate_kgps"]), lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fuel rate (kg/h)")
     ax.set_title(f"{stem}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total")
@@ -167,11 +165,11 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
         if fm.get("fuel_g_per_s") is not None:
             q = np.asarray(fm["fuel_g_per_s"], float)
         else:
-            q = np.asarray(fm["bsfc_g_per_kwh"], float) * (n[:, None] * math.pi / 30 * t[None, :] / 1000) / 3600
+            q = per_h_to_per_s(np.asarray(fm["bsfc_g_per_kwh"], float) * w_to_kw(rpm_to_radps(n[:, None]) * t[None, :]))
             q[:, 0] = fm["zero_torque_fuel_g_per_s"]
         nn, tt = np.meshgrid(n, t, indexing="ij")
         with np.errstate(divide="ignore", invalid="ignore"):
-            bsfc = q * 3600 / (nn * math.pi / 30 * tt / 1000)
+            bsfc = per_s_to_per_h(q) / w_to_kw(rpm_to_radps(nn) * tt)
         fl_n = np.asarray(eng["full_load"]["speed_rpm"])
         fl_t = np.asarray(eng["full_load"]["torque_nm"])
         bsfc = np.where((tt > 0) & (tt <= np.interp(nn, fl_n, fl_t) * 1.02), bsfc, np.nan)
@@ -180,7 +178,7 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
         ax.clabel(cs, fontsize=7, fmt="%d")
         ax.plot(fl_n, fl_t, "k-", lw=1.2, label="full load")
         ax.set_ylim(min(-300.0, float(np.min(e["trq_engine_nm"])) * 1.1), float(np.max(fl_t)) * 1.08)
-    rpm = e["spd_engine_radps"] * 30 / math.pi
+    rpm = radps_to_rpm(e["spd_engine_radps"])
     ax.plot(rpm, e["trq_engine_nm"], ".", ms=1.5, alpha=0.3, label="operating points")
     ax.set_xlabel("engine speed (rpm)")
     ax.set_ylabel("engine torque (N·m)")
@@ -195,7 +193,7 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
     a1.set_ylabel("gear")
     a1.legend(fontsize=8)
     a1.grid(alpha=0.3)
-    a2.plot(g["t_s"], np.abs(g["spd_slip_radps"]) * 30 / math.pi, lw=0.8)
+    a2.plot(g["t_s"], radps_to_rpm(np.abs(g["spd_slip_radps"])), lw=0.8)
     a2.set_ylabel("clutch slip (rpm)")
     a2.set_xlabel("time (s)")
     a2.grid(alpha=0.3)

@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from hdpt.spec.base import CsvBacked, at_key, same_length
+from hdpt.units import frac_to_pct, kmh_to_mps, mph_to_mps, pct_to_frac
 
 MAX_CYCLE_S = 1e6  # a drive cycle longer than this is refused (the long-haul day is 83,042 s)
 
@@ -49,24 +50,24 @@ class Cycle(CsvBacked):
             raise at_key(f"{speeds[0]}.{sp.index(max(sp))}", f"{max(sp):g} is above {top:g}, beyond any road vehicle's speed")
         if t[-1] - t[0] < 1.0:
             raise at_key(f"time_s.{len(t) - 1}", f"the cycle lasts {t[-1] - t[0]:g} s; a cycle must last at least 1 s")
-        g = self.grade_frac if self.grade_frac is not None else [x / 100 for x in (self.grade_pct or [])]
+        g = self.grade_frac if self.grade_frac is not None else [pct_to_frac(x) for x in (self.grade_pct or [])]
         if g and max(abs(x) for x in g) > 0.3:
             i = max(range(len(g)), key=lambda k: abs(g[k]))
             key = "grade_frac" if self.grade_frac is not None else "grade_pct"
-            raise at_key(f"{key}.{i}", f"grade {g[i] * 100:g} % at row {i} is outside this model's range (|grade| <= 30 %)")
+            raise at_key(f"{key}.{i}", f"grade {frac_to_pct(g[i]):g} % at row {i} is outside this model's range (|grade| <= 30 %)")
         return self
 
     def speed_si(self) -> list[float]:
         if self.speed_mps is not None:
             return list(self.speed_mps)
         if self.speed_kmh is not None:
-            return [v / 3.6 for v in self.speed_kmh]
+            return [kmh_to_mps(v) for v in self.speed_kmh]
         assert self.speed_mph is not None  # the validator requires exactly one speed column
-        return [v * 0.44704 for v in self.speed_mph]
+        return [mph_to_mps(v) for v in self.speed_mph]
 
     def grade_si(self) -> list[float]:
         if self.grade_frac is not None:
             return list(self.grade_frac)
         if self.grade_pct is not None:
-            return [g / 100 for g in self.grade_pct]
+            return [pct_to_frac(g) for g in self.grade_pct]
         return [0.0] * len(self.time_s)

@@ -20,6 +20,7 @@ from hdpt.spec.base import (
     strictly_increasing,
     table_path,
 )
+from hdpt.units import bar_to_pa, kw_to_w, pa_to_bar, rpm_to_radps, w_to_kw
 
 # ----------------------------------------------------------------------------- engine
 
@@ -197,7 +198,7 @@ class Engine(Spec):
                          f"{self.idle_speed_rpm:g}: the engine would count as stalled at idle")
         if not fl.speed_rpm[0] <= self.idle_speed_rpm < fl.speed_rpm[-1]:
             raise ValueError("idle_speed_rpm must lie inside the full_load speed range")
-        pmax = max(n * math.pi / 30 * t for n, t in zip(fl.speed_rpm, fl.torque_nm)) / 1000
+        pmax = w_to_kw(max(rpm_to_radps(n) * t for n, t in zip(fl.speed_rpm, fl.torque_nm)))
         if abs(pmax - self.rated_power_kw) > 0.03 * self.rated_power_kw:
             raise at_key("rated_power_kw", f"rated_power_kw = {self.rated_power_kw:g} but the full_load curve peaks at {pmax:.1f} kW")
         if not self.idle_speed_rpm < self.rated_speed_rpm < fl.speed_rpm[-1]:
@@ -436,10 +437,10 @@ class Gearbox(Spec):
         for name, c in self.clutches.items():
             touch_n = c.spring_preload_n + c.spring_rate_n_per_m * c.stroke_m
             for kind in SHIFT_TYPES:
-                p_end = getattr(self.shift_profiles, kind).pressure_bar[-1] * 1e5
+                p_end = bar_to_pa(getattr(self.shift_profiles, kind).pressure_bar[-1])
                 if p_end * c.piston_area_m2 <= touch_n:
-                    raise at_key(f"shift_profiles.{kind}.pressure_bar", f"its last pressure {p_end / 1e5:g} bar cannot close clutch "
-                                 f"{name}: the piston needs more than {touch_n / c.piston_area_m2 / 1e5:.2f} bar to reach the plates "
+                    raise at_key(f"shift_profiles.{kind}.pressure_bar", f"its last pressure {pa_to_bar(p_end):g} bar cannot close clutch "
+                                 f"{name}: the piston needs more than {pa_to_bar(touch_n / c.piston_area_m2):.2f} bar to reach the plates "
                                  f"(preload + spring at full stroke over the piston area)")
         for gi, g in enumerate(self.gears):
             for cname in g.clutches:
@@ -543,7 +544,7 @@ class Vehicle(Spec):
         if aux is not None:
             idle = self.engine.idle_speed_rpm
             p_idle = aux.power_kw[0] if aux.speed_rpm is None else float(np.interp(idle, aux.speed_rpm, aux.power_kw))
-            t_aux = p_idle * 1000.0 / (idle * math.pi / 30.0)
+            t_aux = kw_to_w(p_idle) / rpm_to_radps(idle)
             t_gov = self.engine_controller.idle_governor.max_torque_nm
             if t_aux >= 0.5 * t_gov:
                 raise at_key("engine.accessory_load.power_kw", f"the accessories take {t_aux:.0f} N·m at idle "

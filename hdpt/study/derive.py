@@ -19,12 +19,13 @@ from typing import Any, Callable
 import numpy as np
 
 from hdpt import __version__
-from hdpt.compile import MPH, RPM, compile_run
+from hdpt.compile import compile_run
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
 from hdpt.spec import Cycle, Schedule, Vehicle
 from hdpt.study.fit import bin_by_speed, first_crossing, fit_line
+from hdpt.units import MPH, RPM, frac_to_pct, per_s_to_per_h
 
 ACCELERATIONS_MPH_PER_S = (0.2, 0.4, 0.6, 0.8, 1.0, 2.0, 3.0)
 PEDAL_GRID_PCT = tuple(float(p) for p in range(0, 101, 10))
@@ -93,7 +94,7 @@ def ramp_run(vehicle: Vehicle, alpha_deg: float, accel_mph_per_s: float, gear: i
     # compare gears only where this gear follows the ramp with pedal to spare, past the launch
     follows = (np.abs(log[:, K.L_VT] - log[:, K.L_V]) / MPH <= s.tracking_tol_mph) & (log[:, K.L_THR] < 0.995)
     follows &= v >= LAUNCH_MPH
-    fuel_b = bin_by_speed(v[follows], log[follows, K.L_FUELR] * 3600.0, grid)
+    fuel_b = bin_by_speed(v[follows], per_s_to_per_h(log[follows, K.L_FUELR]), grid)
     pedal_b = bin_by_speed(v[follows], log[follows, K.L_THR], grid)
     # the last bins before the gear runs out of pedal mix in the fall-off: drop them
     ok = np.flatnonzero(np.isfinite(fuel_b))
@@ -145,7 +146,7 @@ def quasi_static_curves(vehicle: Vehicle, alpha_deg: float, s: DeriveSettings) -
             ped = (w_p + t_e / P.ctl.tan_alpha_nms - n_idle) / (n_max_tab - n_idle)
             ok = (t_e <= t_full) & (ped <= 1.0) & (w_p < P.eng.spd_max_radps * 0.999)
             q = np.array([_map_fuel(P.eng, wp, te) for wp, te in zip(w_p, t_e)])
-            fuel[ai, g] = np.where(ok, q * 3600.0, np.nan)
+            fuel[ai, g] = np.where(ok, per_s_to_per_h(q), np.nan)
             pedal[ai, g] = np.where(ok, np.clip(ped, 0.0, 1.0), np.nan)
     return RampCurves(grid, fuel, pedal)
 
@@ -222,7 +223,7 @@ def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: De
             ped = float(np.interp(v_x, curves.speed_mph[ok], ped_curve[ok])) if ok.any() else float("nan")
             if not math.isfinite(ped):
                 continue
-            pts.append({"from_gear": g, "accel_mph_per_s": a, "speed_mph": round(v_x, 4), "pedal_pct": round(100 * ped, 4)})
+            pts.append({"from_gear": g, "accel_mph_per_s": a, "speed_mph": round(v_x, 4), "pedal_pct": round(frac_to_pct(ped), 4)})
         v_min = min_upshift_mph(vehicle, g + 1, s)
         if pts:
             intercept, slope = fit_line([p["pedal_pct"] for p in pts], [p["speed_mph"] for p in pts])

@@ -30,6 +30,7 @@ from hdpt.errors import Interrupted, SimulationFault, UsageError
 from hdpt.io import atomic
 from hdpt.spec import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.study.derive import Derivation, DeriveSettings, derive
+from hdpt.units import frac_to_pct
 
 Progress = Callable[[int, int], None]
 
@@ -351,8 +352,8 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
             out["rows"].append({
                 "cycle": n, "name": cfg.name, "alpha_deg": cfg.alpha_deg, "schedule": _sched_label(cfg),
                 "fuel_kg": r["fuel_kg"], "fuel_l_per_100km": r["fuel_l_per_100km"],
-                "fuel_saving_pct": 100.0 * (1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
-                "fuel_economy_gain_pct": (100.0 * ((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
+                "fuel_saving_pct": frac_to_pct(1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
+                "fuel_economy_gain_pct": (frac_to_pct((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
                                           if min(r["fuel_kg"], b["fuel_kg"], b["distance_km"]) > 0 else None),
                 "shift_count": r["shift_count"], "speed_error_rms_mps": r["speed_error_rms_mps"],
                 "trace_violation_s": r["trace_violation_s"],
