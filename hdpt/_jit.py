@@ -37,9 +37,9 @@ FLAGS: dict[str, Any] = {"cache": True, **({"_nrt": False} if NRT_OPTION else {}
 
 def inlined(fn: F) -> F:
     """A function numba inlines into every caller (physics components, kernel phases)."""
-    return njit(inline="always", **FLAGS)(fn)  # type: ignore[no-any-return]
+    return njit(inline="always", **FLAGS)(fn)
 
 
 def compiled(fn: F) -> F:
     """An entry point compiled on its own (called from Python)."""
-    return njit(**FLAGS)(fn)  # type: ignore[no-any-return]
+    return njit(**FLAGS)(fn)

@@ -109,12 +109,13 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
+    from hdpt.units import ms_to_s
 
     inputs = api.load_inputs(vehicle, cycle, schedule)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
-        out = api.run(inputs, alpha_deg=alpha_deg, dt_s=dt_ms / 1e3, log_rate_hz=log_rate_hz, out_dir=out_dir,
-                      write_log=not no_log, progress=bar, strict=strict, stepping=stepping, dt_long_s=dt_long_ms / 1e3)
+        out = api.run(inputs, alpha_deg=alpha_deg, dt_s=ms_to_s(dt_ms), log_rate_hz=log_rate_hz, out_dir=out_dir,
+                      write_log=not no_log, progress=bar, strict=strict, stepping=stepping, dt_long_s=ms_to_s(dt_long_ms))
     finally:
         bar.close()
     if as_json:
@@ -130,7 +131,7 @@ def _settings(method: str, accelerations: str | None, hysteresis_mph: float, min
     from hdpt.errors import UsageError
     from hdpt.study.derive import ACCELERATIONS_MPH_PER_S, DeriveSettings
 
-    acc = ACCELERATIONS_MPH_PER_S
+    acc: tuple[float, ...] = ACCELERATIONS_MPH_PER_S
     if accelerations:
         try:
             acc = tuple(float(a) for a in accelerations.split(","))

@@ -20,10 +20,8 @@ from hdpt.model.vehicle import VehicleParams
 from hdpt.sim.params import Compiled, SimParams
 from hdpt.spec import Cycle, Schedule, Vehicle
 from hdpt.spec.vehicle import SHIFT_TYPES
+from hdpt.units import BAR, MPH, RPM
 
-RPM = math.pi / 30.0  # rad/s per rpm
-BAR = 1e5  # Pa per bar
-MPH = 0.44704  # m/s per mph
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
 TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
 ENV_DT_S = 0.1
@@ -39,8 +37,8 @@ def _a(x) -> np.ndarray:
 
 def engine_params(v: Vehicle) -> EngineParams:
     e = v.engine
-    axis = sorted(set(e.full_load.speed_rpm) | set(e.torque_time_constant.speed_rpm) | (set(e.motoring.speed_rpm) if e.motoring else set()))
-    axis = np.array([n for n in axis if e.full_load.speed_rpm[0] <= n <= e.full_load.speed_rpm[-1]] or axis)
+    speeds = sorted(set(e.full_load.speed_rpm) | set(e.torque_time_constant.speed_rpm) | (set(e.motoring.speed_rpm) if e.motoring else set()))
+    axis = np.array([n for n in speeds if e.full_load.speed_rpm[0] <= n <= e.full_load.speed_rpm[-1]] or speeds)
     full = np.interp(axis, e.full_load.speed_rpm, e.full_load.torque_nm)
     motor = np.interp(axis, e.motoring.speed_rpm, e.motoring.torque_nm) if e.motoring else np.zeros_like(axis)
     tau = np.interp(axis, e.torque_time_constant.speed_rpm, e.torque_time_constant.time_constant_s)
@@ -218,16 +216,18 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
     up = np.zeros(max(ng - 1, 1))
     down = np.zeros(max(ng - 1, 1))
     npts = 2
-    lines = []
+    lines: list = []
     kind = {"fixed": KIND_FIXED, "engine_speed": KIND_ENGINE_SPEED, "speed_throttle": KIND_SPEED_THROTTLE}[sched.kind]
     fixed = 0
     signal_engine = 0
     if sched.kind == "fixed":
+        assert sched.fixed is not None  # the schedule model requires the part its kind names
         if sched.fixed.gear > ng:
             raise ConfigError(file, [("fixed.gear", None, f"gear {sched.fixed.gear} does not exist; vehicle {v.name} has gears 1..{ng}")])
         fixed = sched.fixed.gear - 1
     elif sched.kind == "engine_speed":
         es = sched.engine_speed
+        assert es is not None
         if len(es.upshift_rpm) != ng - 1:
             raise ConfigError(file, [("engine_speed.upshift_rpm", None,
                                       f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(es.upshift_rpm)}")])
@@ -236,6 +236,7 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         signal_engine = 1 if es.signal == "engine" else 0
     else:
         st = sched.speed_throttle
+        assert st is not None
         if len(st.lines) != ng - 1:
             raise ConfigError(file, [("speed_throttle.lines", None, f"needs {ng - 1} gear pairs for the {ng} gears of vehicle {v.name}, got {len(st.lines)}")])
         lines = st.lines
@@ -249,7 +250,8 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         n = len(ln.pedal_pct)
         lp[k, :n] = np.asarray(ln.pedal_pct) / 100.0
         lu[k, :n] = np.asarray(ln.upshift_speed_mph) * MPH
-        dn = ln.downshift_speed_mph if ln.downshift_speed_mph is not None else [u - sched.speed_throttle.hysteresis_mph for u in ln.upshift_speed_mph]
+        hyst = sched.speed_throttle.hysteresis_mph if sched.speed_throttle is not None else 0.0
+        dn = ln.downshift_speed_mph if ln.downshift_speed_mph is not None else [u - hyst for u in ln.upshift_speed_mph]
         ld[k, :n] = np.asarray(dn) * MPH
         ll[k] = n
     return ScheduleParams(

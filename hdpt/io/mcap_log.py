@@ -10,7 +10,7 @@ configuration attached and summarised in metadata.
 from __future__ import annotations
 
 import json
-from typing import BinaryIO
+from typing import Any, BinaryIO, Sequence
 
 import numpy as np
 from mcap.opcode import Opcode
@@ -121,7 +121,7 @@ INFO, WARNING, FATAL = 2, 3, 5
 
 
 def channel_schema(topic: str, clutches: tuple[str, ...]) -> dict:
-    props = {"t_s": {"type": "number", "description": "Simulated time since the cycle start, s"}}
+    props: dict[str, Any] = {"t_s": {"type": "number", "description": "Simulated time since the cycle start, s"}}
     for name, _, typ, desc in CHANNELS[topic]:
         props[name] = {"type": typ, "description": desc}
     if topic == "/gearbox":
@@ -206,7 +206,7 @@ class RunLog:
         self.w.add_message(self.events_channel, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
         self.last_ns = ns
 
-    def write_rows(self, rows: np.ndarray, events: list[tuple[float, int, str, str]] = ()) -> None:
+    def write_rows(self, rows: np.ndarray, events: Sequence[tuple[float, int, str, str]] = ()) -> None:
         """Write log rows (time order) and the events that fall among them, interleaved by time."""
         evs = sorted(events, key=lambda e: e[0])
         ev_ns = np.array([self._ns(e[0]) for e in evs], np.int64)

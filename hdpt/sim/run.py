@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -16,6 +15,7 @@ from hdpt.model.torque_converter import torques
 from hdpt.sim import kernel as K
 from hdpt.sim.layout import A_NEG_MIN0, LOSS_TERMS, SC, XC, S, X, acc_size, block, log_width
 from hdpt.sim.params import Compiled, step_limits
+from hdpt.units import radps_to_rpm, s_to_ms
 
 SEGMENT_STEPS = 100_000  # 100 s at 1 ms: progress granularity and log chunk size
 EVENT_CAPACITY = 100_000
@@ -80,8 +80,8 @@ def check_step(c: Compiled) -> None:
     for lim in step_limits(c.params):
         if c.params.dt_s > lim.max_dt_s:
             raise UsageError(
-                f"time step {c.params.dt_s * 1e3:g} ms is unstable for {lim.parameter} ({lim.why}); "
-                f"the largest stable step is {lim.max_dt_s * 1e3:.3g} ms"
+                f"time step {s_to_ms(c.params.dt_s):g} ms is unstable for {lim.parameter} ({lim.why}); "
+                f"the largest stable step is {s_to_ms(lim.max_dt_s):.3g} ms"
             )
 
 
@@ -145,9 +145,9 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
 
 def state_dict(x: np.ndarray, s: np.ndarray) -> dict[str, float]:
     return {
-        "spd_engine_rpm": x[X.spd_engine] * 30 / math.pi,
+        "spd_engine_rpm": radps_to_rpm(x[X.spd_engine]),
         "trq_engine_nm": x[X.trq_engine],
-        "spd_turbine_rpm": x[X.spd_turbine] * 30 / math.pi,
+        "spd_turbine_rpm": radps_to_rpm(x[X.spd_turbine]),
         "spd_vehicle_mps": x[X.spd_vehicle],
         "gear": float(s[S.gear] + 1),
         "shift_phase": float(s[S.phase]),
@@ -158,7 +158,7 @@ def fault(c: Compiled, status: int, k: int, x: np.ndarray, s: np.ndarray) -> Sim
     t = c.params.t0_s + (k + 1) * c.params.dt_s
     kind, detail = {
         K.FAULT_NAN: ("nan", "a state became NaN or infinite"),
-        K.FAULT_STALL: ("engine_stall", f"engine speed fell below the stall speed {c.params.eng.spd_stall_radps * 30 / math.pi:.0f} rpm"),
+        K.FAULT_STALL: ("engine_stall", f"engine speed fell below the stall speed {radps_to_rpm(c.params.eng.spd_stall_radps):.0f} rpm"),
         K.FAULT_UNSTABLE: ("unstable", "a speed ran away beyond physical limits (unstable step or parameters)"),
         K.FAULT_MAP: ("fuel_map_outside", "the operating point left the fuel map's grid (--strict)"),
         K.FAULT_SHIFT: ("shift_not_locking", f"a shift (or a slipping gear) did not lock within {K.SHIFT_TIMEOUT_S:g} s: the "

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from hdpt.errors import ConfigError
 from hdpt.spec.cycle import Cycle
@@ -31,7 +32,7 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
-def _message(err: dict) -> str:
+def _message(err: ErrorDetails) -> str:
     kind = err.get("type", "")
     if kind == "extra_forbidden":
         return "unknown key (not part of the schema; check the spelling)"
@@ -40,7 +41,7 @@ def _message(err: dict) -> str:
     msg = err.get("msg", "invalid value")
     for prefix in ("Value error, ", "Assertion failed, "):
         if msg.startswith(prefix):
-            msg = msg[len(prefix):]
+            msg = msg[len(prefix) :]
     if "input" in err and kind not in ("model_type",) and not isinstance(err["input"], (dict, list)):
         msg += f" (got {err['input']!r})"
     return msg
@@ -57,7 +58,7 @@ def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str
         m = _AT_KEY.match(msg)
         if m:  # a validator named the key (see hdpt.spec.base.at_key)
             loc += tuple(int(x) if x.isdigit() else x for x in m.group(1).split("."))
-            msg = msg[m.end():]
+            msg = msg[m.end() :]
         where = _format_loc(loc)
         if len(where) > 80:
             where = where[:77] + "..."
@@ -68,10 +69,11 @@ def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str
 def validate_doc(model: type[M], doc: LoadedYaml) -> M:
     if "schema_version" not in doc.data:
         # not an hdpt file at all: say so once, and echo none of its contents
-        kind = {Vehicle: "vehicle", Cycle: "cycle", Schedule: "schedule"}.get(model, "configuration")  # type: ignore[call-overload]
-        raise ConfigError(str(doc.path), [("schema_version", doc.lines.get((), 1),
-                                           f"missing: this is not an hdpt {kind} file (every hdpt file starts with "
-                                           "schema_version: 1)")])
+        kind = {Vehicle: "vehicle", Cycle: "cycle", Schedule: "schedule"}.get(model, "configuration")
+        raise ConfigError(
+            str(doc.path),
+            [("schema_version", doc.lines.get((), 1), f"missing: this is not an hdpt {kind} file (every hdpt file starts with schema_version: 1)")],
+        )
     try:
         return model.model_validate(doc.data, context={"base_dir": doc.path.parent})
     except ValidationError as exc:

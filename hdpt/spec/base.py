@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,7 @@ def strictly_increasing(values: list[float], what: str) -> None:
             raise at_key(f"{what}.{i}", f"{what} must be strictly increasing, but {b:g} follows {a:g}")
 
 
-def same_length(named: dict[str, list | None]) -> None:
+def same_length(named: Mapping[str, Sequence[Any] | None]) -> None:
     lens = {k: len(v) for k, v in named.items() if v is not None}
     if len(set(lens.values())) > 1:
         raise ValueError("columns must have the same length, got " + ", ".join(f"{k}: {n}" for k, n in lens.items()))
@@ -116,8 +117,7 @@ class CsvBacked(Spec):
     The CSV's header names must be the column keys of the table; other CSV columns are ignored.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False,
-                              json_schema_extra=_columns_optional_in_schema)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False, json_schema_extra=_columns_optional_in_schema)
 
     @model_validator(mode="before")
     @classmethod
@@ -135,8 +135,10 @@ class CsvBacked(Spec):
             # none of the header is ours: do not echo it (the file may not be a table at all)
             raise ValueError(f"{rel}: its header names none of this table's columns ({', '.join(sorted(known))})")
         if unknown:
-            raise ValueError(f"{rel}: column {_short(unknown[0])!r} is not a key of this table (its columns: "
-                             f"{', '.join(sorted(known))}); a misspelt column would otherwise be ignored")
+            raise ValueError(
+                f"{rel}: column {_short(unknown[0])!r} is not a key of this table (its columns: "
+                f"{', '.join(sorted(known))}); a misspelt column would otherwise be ignored"
+            )
         twice = [c for c in cols if c in data]
         if twice:
             raise ValueError(f"{rel}: column {twice[0]!r} is given both inline and in the CSV; give the table in one place")

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 from functools import lru_cache
 from multiprocessing import active_children, get_context
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import yaml
 
@@ -30,6 +30,7 @@ from hdpt.errors import Interrupted, SimulationFault, UsageError
 from hdpt.io import atomic
 from hdpt.spec import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.study.derive import Derivation, DeriveSettings, derive
+from hdpt.units import frac_to_pct
 
 Progress = Callable[[int, int], None]
 
@@ -200,6 +201,8 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
             # stopping early: ask the workers to stop too (each ends its run at the next segment,
             # removing its temporary files), instead of waiting for their tasks to finish
             for proc in active_children():
+                if proc.pid is None:  # not started: nothing to stop (an active child always has one)
+                    continue
                 with contextlib.suppress(OSError):
                     os.kill(proc.pid, signal.SIGTERM)
             raise
@@ -294,7 +297,7 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
     tasks = [(str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None,
               f"{veh.name}-{n}-a{a:g}_derived") for a in alphas for c, n in zip(cycles, cyc_names)]
     results = pool_map(_run_task, tasks, jobs, tick)
-    out = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
+    out: dict[str, Any] = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
     for ci, name in enumerate(cyc_names):
         rows = [results[ai * len(cycles) + ci] for ai in range(len(alphas))]
         fuel = [r["fuel_kg"] for r in rows]
@@ -335,7 +338,7 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
     results = pool_map(_run_task, tasks, jobs, progress)
     by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
     base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
-    out = {
+    out: dict[str, Any] = {
         "vehicle": veh.name,
         "baseline": {"name": baseline.name, "alpha_deg": baseline.alpha_deg, "schedule": _sched_label(baseline),
                      "cycles": {n: {k: base_rows[n][k] for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count",
@@ -349,8 +352,8 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
             out["rows"].append({
                 "cycle": n, "name": cfg.name, "alpha_deg": cfg.alpha_deg, "schedule": _sched_label(cfg),
                 "fuel_kg": r["fuel_kg"], "fuel_l_per_100km": r["fuel_l_per_100km"],
-                "fuel_saving_pct": 100.0 * (1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
-                "fuel_economy_gain_pct": (100.0 * ((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
+                "fuel_saving_pct": frac_to_pct(1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
+                "fuel_economy_gain_pct": (frac_to_pct((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
                                           if min(r["fuel_kg"], b["fuel_kg"], b["distance_km"]) > 0 else None),
                 "shift_count": r["shift_count"], "speed_error_rms_mps": r["speed_error_rms_mps"],
                 "trace_violation_s": r["trace_violation_s"],
