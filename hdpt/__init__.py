@@ -11,7 +11,3 @@ The package is layered so that the physics knows nothing of files:
 """
 
 __version__ = "0.2.0"
-
-from hdpt import _jit_cache  # noqa: E402  (must run before numba is imported)
-
-_jit_cache.configure()

@@ -19,6 +19,8 @@ from typing import Any, Callable, TypeVar
 
 from numba import njit
 
+from hdpt import _jit_cache
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -31,6 +33,7 @@ def _knows_nrt_option() -> bool:
         return False
 
 
+_jit_cache.install()  # before any hdpt function is decorated: their cache folder (hdpt._jit_cache)
 NRT_OPTION = _knows_nrt_option()
 FLAGS: dict[str, Any] = {"cache": True, **({"_nrt": False} if NRT_OPTION else {})}
 

@@ -1,11 +1,18 @@
-"""Where numba keeps compiled kernels.
+"""Where numba keeps hdpt's compiled kernels.
 
 numba's on-disk cache checks only the source file of the function it caches, so a kernel that
 inlines component functions from other modules would be reused after those modules changed.
-hdpt therefore keeps its cache in a folder named by a hash of all compiled sources
-(``~/.cache/hdpt/numba-<hash>``, or ``$HDPT_CACHE_DIR``): any change compiles afresh, and the
-first run after an install or upgrade pays the compile time once (see bench/bench_run.py).
-Set NUMBA_CACHE_DIR yourself to override.
+hdpt therefore keeps the cache of its own functions in a folder named by a hash of all compiled
+sources (``~/.cache/hdpt/numba-<hash>``, or ``$HDPT_CACHE_DIR``): any change compiles afresh,
+and the first run after an install or upgrade pays the compile time once (bench/bench_run.py).
+
+The folder is chosen by a cache locator that hdpt adds in front of numba's own (``install``,
+called by ``hdpt._jit`` before any function is decorated). It answers only for functions of
+``hdpt.*`` modules, sets no environment variable and changes no numba setting, so it works
+whichever was imported first and leaves other libraries' caches alone. The locator API is
+numba's private ``numba.core.caching``; the numba bounds in pyproject.toml are tested, and
+without the API numba simply caches next to the sources (``__pycache__``) as it does by default.
+Set NUMBA_CACHE_DIR yourself to use numba's own choice instead.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import shutil
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
-_COMPILED = ["model", "sim", "io/encode.py"]
+_COMPILED = ["_jit.py", "model", "sim", "io/encode.py"]
 
 
 def source_hash() -> str:
@@ -30,21 +37,78 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def configure() -> None:
-    if "NUMBA_CACHE_DIR" in os.environ:
-        return
+def package_hash() -> str:
+    """A hash of every source file of the package: what a derived schedule may depend on."""
+    h = hashlib.sha256()
+    for f in sorted(_PKG.rglob("*.py")):
+        h.update(f.relative_to(_PKG).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """The folder of this source tree's compiled code (not created here)."""
     base = Path(os.environ.get("HDPT_CACHE_DIR") or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hdpt")
-    target = base / f"numba-{source_hash()}"
+    return base / f"numba-{source_hash()}"
+
+
+_folder: Path | None = None
+
+
+def _prepared_folder() -> Path | None:
+    """``cache_dir()``, created and cleared of damaged index files, once per process (None: unusable)."""
+    global _folder
+    if _folder is None:
+        target = cache_dir()
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+            for index in _damaged(target):
+                # a corrupt index (a crash or a full disk while numba wrote it) would fail every later
+                # run: drop that function's cache files, numba compiles just that function afresh
+                for f in index.parent.glob(index.name[: -len(".nbi")] + ".*"):
+                    f.unlink(missing_ok=True)
+        except OSError:
+            return None  # numba falls back to its own locations
+        _folder = target
+    return _folder
+
+
+def active_folder() -> Path | None:
+    """The folder hdpt's functions are cached in this process, if hdpt chose it."""
+    return _folder
+
+
+def install() -> bool:
+    """Put hdpt's cache locator first in numba's list (once). False if numba lacks the API."""
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return False
     try:
-        target.mkdir(parents=True, exist_ok=True)
-        for index in _damaged(target):
-            # a corrupt index (a crash or a full disk while numba wrote it) would fail every later
-            # run: drop that function's cache files, numba compiles just that function afresh
-            for f in index.parent.glob(index.name[: -len(".nbi")] + ".*"):
-                f.unlink(missing_ok=True)
-    except OSError:
-        return  # numba falls back to its own locations
-    os.environ["NUMBA_CACHE_DIR"] = str(target)
+        from numba.core import caching
+
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        base = caching.UserProvidedCacheLocator
+        mixin = caching._SourceFileBackedLocatorMixin
+    except (ImportError, AttributeError):  # pragma: no cover - a numba without the private API
+        return False
+    if any(getattr(c, "hdpt_locator", False) for c in impl._locator_classes):
+        return True
+
+    class HdptCacheLocator(base):  # type: ignore[misc, valid-type]
+        hdpt_locator = True
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = os.path.join(str(_folder), self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if not str(getattr(py_func, "__module__", "")).startswith("hdpt.") or _prepared_folder() is None:
+                return None
+            return mixin.from_function.__func__(cls, py_func, py_file)
+
+    impl._locator_classes.insert(0, HdptCacheLocator)
+    return True
 
 
 def _damaged(folder: Path) -> list[Path]:
@@ -73,9 +137,9 @@ def call_rebuilding(fn, *args):
     try:
         return fn(*args)
     except CACHE_ERRORS:
-        folder = os.environ.get("NUMBA_CACHE_DIR")
-        if not folder or not Path(folder).name.startswith("numba-"):
+        folder = active_folder()
+        if folder is None:
             raise
         shutil.rmtree(folder, ignore_errors=True)
-        Path(folder).mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         return fn(*args)

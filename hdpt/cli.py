@@ -71,8 +71,8 @@ class Main(click.Group):
             ctx.exit(exc.exit_code)
         except _jit_cache.CACHE_ERRORS:
             # numba's compiled-code cache is damaged: delete it and run the command once more, afresh
-            folder = os.environ.get("NUMBA_CACHE_DIR", "")
-            if os.environ.get("HDPT_CACHE_REBUILT") or not os.path.basename(folder).startswith("numba-"):
+            folder = _jit_cache.active_folder()
+            if os.environ.get("HDPT_CACHE_REBUILT") or folder is None:
                 raise
             import shutil
 

@@ -67,7 +67,6 @@ from hdpt.sim.layout import (
     A,
     S,
     X,
-    block,
 )
 
 PHASE_IN_GEAR, PHASE_RELEASE, PHASE_APPLY = 0, 1, 2
@@ -96,7 +95,7 @@ SHIFT_TIMEOUT_S = 10.0  # a shift (or a slipping gear) that has not locked by th
 
 
 # ============================================================================== small helpers
-@inlined
+@compiled
 def _event(ev, s, t, code, a, b):
     n = s[S.n_events]
     if n < ev.shape[0]:
@@ -147,7 +146,7 @@ def gear_capacity(mask, gear, w, ncl):
     """Capacity of a gear referred to the input: the weakest of its clutches (from this step's ``w``)."""
     out = np.inf
     for c in range(ncl):
-        cap = w[block(N_LOG, N_LOGC, c, LOGC.trq_capacity_in_nm)]
+        cap = w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm]
         if mask[gear, c] == 1 and cap < out:
             out = cap
     return out
@@ -328,7 +327,7 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
             x[X.time_shift_start] = t
             for c in range(ncl):
                 if mask[gear, c] == 1 and mask[tgt, c] == 0:
-                    s[block(N_S, N_SC, c, SC.cmd)] = 0
+                    s[N_S + N_SC * c + SC.cmd] = 0
             if s[S.lockup] == 1:
                 s[S.lockup] = 0
                 _event(ev, s, t, EV_LOCKUP_OFF, gear + 1, 0.0)
@@ -340,8 +339,8 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
         # fill), whose pressure can hold the engine's torque; the coast profile may never lock
         s[S.shift_type] = ST_POWER_ON_UP if s[S.shift_type] == ST_COAST_UP else ST_POWER_ON_DOWN
         for c in range(ncl):
-            if s[block(N_S, N_SC, c, SC.cmd)] == 1 and s[block(N_S, N_SC, c, SC.profile)] != PROFILE_LINE:
-                s[block(N_S, N_SC, c, SC.profile)] = s[S.shift_type]
+            if s[N_S + N_SC * c + SC.cmd] == 1 and s[N_S + N_SC * c + SC.profile] != PROFILE_LINE:
+                s[N_S + N_SC * c + SC.profile] = s[S.shift_type]
 
 
 @inlined
@@ -357,31 +356,31 @@ def phase_clutches(P, x, s, w, dt):
     ncl = cl.shape[0]
     for c in range(ncl):
         pc = 0.0
-        j = block(N_X, N_XC, c, XC.piston_pos)
-        if s[block(N_S, N_SC, c, SC.cmd)] == 1:
-            prof = s[block(N_S, N_SC, c, SC.profile)]
+        j = N_X + N_XC * c + XC.piston_pos
+        if s[N_S + N_SC * c + SC.cmd] == 1:
+            prof = s[N_S + N_SC * c + SC.profile]
             pc = gb.line_pressure_pa if prof == PROFILE_LINE else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len,
                                                                                    prof, x[j + XC.time_since_fill])
             x[j + XC.time_since_fill] += dt
         x[j] = piston_step(cl, c, pc, x[j])
-        w[block(N_LOG, N_LOGC, c, LOGC.pressure_pa)] = pc
-        w[block(N_LOG, N_LOGC, c, LOGC.piston_pos_m)] = x[j]
-        w[block(N_LOG, N_LOGC, c, LOGC.trq_capacity_in_nm)] = capacity_in_nm(cl, c, clamp_force(cl, c, pc, x[j]))
+        w[N_LOG + N_LOGC * c + LOGC.pressure_pa] = pc
+        w[N_LOG + N_LOGC * c + LOGC.piston_pos_m] = x[j]
+        w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm] = capacity_in_nm(cl, c, clamp_force(cl, c, pc, x[j]))
     gear = s[S.gear]
     tgt = s[S.target]
     if s[S.phase] == PHASE_RELEASE:
         released = True
         for c in range(ncl):
-            if mask[gear, c] == 1 and mask[tgt, c] == 0 and w[block(N_LOG, N_LOGC, c, LOGC.trq_capacity_in_nm)] > 0.0:
+            if mask[gear, c] == 1 and mask[tgt, c] == 0 and w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm] > 0.0:
                 released = False
         if released:
             x[X.time_in_phase] += dt
             if x[X.time_in_phase] >= gb.apply_delay_s:
                 for c in range(ncl):
-                    if mask[tgt, c] == 1 and s[block(N_S, N_SC, c, SC.cmd)] == 0:
-                        s[block(N_S, N_SC, c, SC.cmd)] = 1
-                        s[block(N_S, N_SC, c, SC.profile)] = s[S.shift_type]
-                        x[block(N_X, N_XC, c, XC.time_since_fill)] = 0.0
+                    if mask[tgt, c] == 1 and s[N_S + N_SC * c + SC.cmd] == 0:
+                        s[N_S + N_SC * c + SC.cmd] = 1
+                        s[N_S + N_SC * c + SC.profile] = s[S.shift_type]
+                        x[N_X + N_XC * c + XC.time_since_fill] = 0.0
                 s[S.phase] = PHASE_APPLY
     phase = s[S.phase]
     locked = phase == PHASE_IN_GEAR
@@ -434,7 +433,7 @@ def drive_locked(P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_
     return v_new, g_sp * v_new, fric, acc_v, t_in, t_go, f_w, ratio, t_drive
 
 
-@inlined
+@compiled
 def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake):
     """7b. Drive through the slipping on-coming clutches; lock when the slip crosses zero and the gear can hold.
 
@@ -494,14 +493,14 @@ def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_br
             x[X.time_in_gear] = 0.0
             for c in range(gb.cl.shape[0]):
                 if gb.clutch_mask[tgt, c] == 1:
-                    s[block(N_S, N_SC, c, SC.profile)] = PROFILE_LINE  # the shift is done: line pressure
+                    s[N_S + N_SC * c + SC.profile] = PROFILE_LINE  # the shift is done: line pressure
             if s[S.sq_active] == 1:
                 x[X.sq_duration_s] = t + dt - x[X.time_shift_start]
                 x[X.sq_tail_s] = SQ_TAIL_S
     return v_new, w_t_new, fric, acc_v, t_cl, t_go, f_w, ratio, t_cl, slip, p_clutch, e_clutch, e_snap, v_mid
 
 
-@inlined
+@compiled
 def engine_speed_implicit(P, x, s, dt, t_e, t_aux, governing):
     """8a. Long steps, converter open: the engine speed at the step's end by backward Euler.
 
@@ -611,7 +610,7 @@ def phase_hill_hold(P, s, v_new, f_w, f_grade):
 
 
 @inlined
-def phase_accumulate(P, x, s, acc, w, ev, t, dt, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w, ratio_used,
+def phase_accumulate(P, x, s, acc, w, ev, t, dt, k_filt, gear, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w, ratio_used,
                      t_stage, p_clutch, e_clutch, e_snap, outside):
     """11. Energies, losses and their signs, tracking, the fuel map's edges, shift quality.
 
@@ -696,7 +695,7 @@ def phase_accumulate(P, x, s, acc, w, ev, t, dt, locked_up, t_p, t_t, t_aux, v_m
         if P.strict_map == 1:
             fault = 1
     s[S.outside] = 1 if outside else 0
-    acc[A_TGEAR0 + int(w[LOG.gear]) - 1] += dt
+    acc[A_TGEAR0 + gear] += dt
     x[X.time_in_gear] += dt
     x[X.dist] += v_mid * dt
     w[LOG.dist_m] = x[X.dist]
@@ -705,7 +704,6 @@ def phase_accumulate(P, x, s, acc, w, ev, t, dt, locked_up, t_p, t_t, t_aux, v_m
     w[LOG.frc_tractive_n] = f_w
     w[LOG.trq_gearbox_out_nm] = t_go
     # shift quality: acceleration through the driveline filter, jerk, and the pending window
-    k_filt = dt / (ACC_FILTER_TAU_S + dt)
     af2_old = x[X.acc_filt2]
     x[X.acc_filt1] += k_filt * (acc_v - x[X.acc_filt1])
     x[X.acc_filt2] += k_filt * (x[X.acc_filt1] - x[X.acc_filt2])
@@ -769,8 +767,8 @@ def steps_to_take(P, x, s, w, k, k1, t):
         return 1  # about to lock up
     cl = P.gb.cl
     for c in range(cl.shape[0]):
-        pos = x[block(N_X, N_XC, c, XC.piston_pos)]
-        if s[block(N_S, N_SC, c, SC.cmd)] == 1:
+        pos = x[N_X + N_XC * c + XC.piston_pos]
+        if s[N_S + N_SC * c + SC.cmd] == 1:
             if pos < cl[c, CL_STROKE]:  # still filling
                 return 1
         elif pos > 0.0:  # still returning
@@ -808,13 +806,20 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
     width = w.shape[0]
     row = 0
     to_log = (every - k0 % every) % every  # steps until the next logged step (k % every == 0)
+    # one first-order stage of the shift-quality acceleration filter, per step length
+    k_fine = dt_fine / (ACC_FILTER_TAU_S + dt_fine)
+    dt_coarse = P.coarse_steps * dt_fine
+    k_coarse = dt_coarse / (ACC_FILTER_TAU_S + dt_coarse)
+    steps = 0
     k = k0
     while k < k1:
         t = P.t0_s + k * dt_fine
         m = steps_to_take(P, x, s, w, k, k1, t)
         coarse = m > 1
         dt = m * dt_fine if coarse else dt_fine
-        s[S.steps] += 1
+        k_filt = k_fine if m == 1 else (k_coarse if m == P.coarse_steps else dt / (ACC_FILTER_TAU_S + dt))
+        steps += 1
+        gear = s[S.gear]
         w[LOG.step_s] = dt
         sin_th, cos_th = phase_driver(P, x, s, acc, w, t, dt)
         t_e, t_mot, tau, t_aux, governing = phase_engine_control(P, x, s, w, dt)
@@ -856,15 +861,18 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
         v_new, w_t_new, w_e_new, e_lock = phase_lockup(P, x, s, ev, t, w[LOG.speed_ratio], v_new, w_t_new, w_e_new)
         e_snap += e_lock
         phase_hill_hold(P, s, v_new, f_w, f_grade)
-        strict_fault = phase_accumulate(P, x, s, acc, w, ev, t, dt, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w,
+        strict_fault = phase_accumulate(P, x, s, acc, w, ev, t, dt, k_filt, gear, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w,
                                         ratio_used, t_stage, p_clutch, e_clutch, e_snap, w[LOG.fuel_map_outside] == 1.0)
         row, to_log = write_log_rows(log, row, w, width, to_log, m, every, P.t0_s, dt_fine, k)
         if strict_fault == 1:
             s[S.fault_step] = k
+            s[S.steps] += steps
             return FAULT_MAP
         status = phase_commit(P, x, s, t, v_new, w_t_new, w_e_new, t_e_new)
         k += m
         if status != OK:
             s[S.fault_step] = k - 1
+            s[S.steps] += steps
             return status
+    s[S.steps] += steps
     return OK

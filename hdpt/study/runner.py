@@ -134,7 +134,7 @@ def cache_dir() -> Path:
 
 
 def cache_key(vehicle_sha: str, alpha: float, settings: DeriveSettings) -> str:
-    blob = json.dumps({"v": vehicle_sha, "a": alpha, "s": asdict(settings), "src": _jit_cache.source_hash()}, sort_keys=True)
+    blob = json.dumps({"v": vehicle_sha, "a": alpha, "s": asdict(settings), "src": _jit_cache.package_hash()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 

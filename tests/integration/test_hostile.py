@@ -203,8 +203,8 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
 
     run(load_inputs(HD16T, cycle="nycc"), write_log=False)  # compiled and cached in this process (if not yet)
     # a copy of this session's compiled cache (same source hash), with every index file damaged
-    here = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    if not here.name.startswith("numba-") or not any(here.rglob("*.nbi")):
+    here = _jit_cache.active_folder()
+    if here is None or not any(here.rglob("*.nbi")):
         pytest.skip("no hdpt-managed numba cache in this session")
     copy = tmp_path / f"numba-{_jit_cache.source_hash()}"
     shutil.copytree(here, copy)

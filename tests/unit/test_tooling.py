@@ -243,3 +243,27 @@ def test_units_match_the_constants_of_hdpt_compile():
     from hdpt import units as u
 
     assert (c.RPM, c.MPH, c.BAR) == (u.RPM, u.MPH, u.BAR)
+
+
+def test_hdpt_functions_cache_in_hdpts_own_folder_and_no_environment_is_set():
+    """The cache locator (hdpt._jit_cache.install) answers for hdpt's functions only, sets no env."""
+    import os
+
+    from hdpt import _jit_cache
+    from hdpt.sim import kernel as K
+
+    if "NUMBA_CACHE_DIR" in os.environ:
+        pytest.skip("NUMBA_CACHE_DIR set: numba's own choice is used")
+    folder = _jit_cache.active_folder()
+    assert folder is not None and folder.name == f"numba-{_jit_cache.source_hash()}"
+    assert str(K.run_segment._cache._cache_path).startswith(str(folder))
+    assert "NUMBA_CACHE_DIR" not in os.environ
+
+    from numba import njit
+
+    def foreign(x):
+        return x + 1
+
+    foreign.__module__ = "somebody_else"
+    f = njit(cache=True)(foreign)
+    assert not str(f._cache._cache_path).startswith(str(folder))  # another library's function: numba's own place
