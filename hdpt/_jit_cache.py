@@ -85,7 +85,7 @@ def install() -> bool:
     try:
         from numba.core import caching
 
-        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        impl = caching.CacheImpl
         base = caching.UserProvidedCacheLocator
         mixin = caching._SourceFileBackedLocatorMixin
     except (ImportError, AttributeError):  # pragma: no cover - a numba without the private API
@@ -105,7 +105,7 @@ def install() -> bool:
         def from_function(cls, py_func, py_file):
             if not str(getattr(py_func, "__module__", "")).startswith("hdpt.") or _prepared_folder() is None:
                 return None
-            return mixin.from_function.__func__(cls, py_func, py_file)
+            return mixin.from_function.__func__(cls, py_func, py_file)  # type: ignore[attr-defined]  # the mixin's, not base's
 
     impl._locator_classes.insert(0, HdptCacheLocator)
     return True
