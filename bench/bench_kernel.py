@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from hdpt.compile import compile_run
+from hdpt.config import load_cycle, load_schedule, load_vehicle
 from hdpt.sim import kernel as K
 from hdpt.sim.layout import A, S, log_width
 from hdpt.sim.run import EVENT_CAPACITY, initial_state
-from hdpt.spec import load_cycle, load_schedule, load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 

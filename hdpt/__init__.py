@@ -2,7 +2,7 @@
 
 The package is layered so that the physics knows nothing of files:
 
-* ``hdpt.spec``   pydantic models of the YAML files (the configuration contract);
+* ``hdpt.config``   pydantic models of the YAML files (the configuration contract);
 * ``hdpt.compile`` turns validated configuration into flat SI arrays (``Params``);
 * ``hdpt.model``  one module per physical component, numba-compiled functions;
 * ``hdpt.sim``    the time-stepping kernel and the Python driver around it;

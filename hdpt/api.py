@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -20,16 +19,15 @@ import numpy as np
 
 from hdpt import __version__, stop
 from hdpt.compile import DT_LONG_S, compile_run
+from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
 from hdpt.errors import Interrupted, OutputError, SimulationFault, UsageError
-from hdpt.io import atomic
-from hdpt.io.mcap_log import FATAL, INFO, WARNING, RunLog, flatten
+from hdpt.io.mcap_log import INFO, WARNING, flatten
+from hdpt.io.run_files import RunFiles
 from hdpt.sim import kernel as K
+from hdpt.sim.params import Compiled
 from hdpt.sim.run import SimResult, simulate
-from hdpt.spec import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.summary import summarize
 from hdpt.units import j_to_kj, radps_to_rpm, s_to_ms
-
-LOG_BYTES_PER_ROW = 265  # measured: 24.6 MB for FTP-75's 93,700 rows at 50 Hz (zstd)
 
 
 @dataclass(frozen=True)
@@ -40,20 +38,6 @@ class RunInputs:
     vehicle_path: Path
     cycle_path: Path
     schedule_path: Path
-
-
-def resolve_file(ref: str | Path, kind: str, near: Path) -> Path:
-    """A path, or the stem of a shipped file: ``us06`` -> ``<project>/cycles/us06.yaml``."""
-    p = Path(ref)
-    if p.suffix in (".yaml", ".yml") or len(p.parts) > 1:
-        return p
-    folder = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles"}[kind]
-    candidates = [near.parent.parent / folder / f"{ref}.yaml", Path.cwd() / folder / f"{ref}.yaml"]
-    for c in candidates:
-        if c.exists():
-            return c
-    known = sorted({q.stem for c in candidates if c.parent.is_dir() for q in c.parent.glob("*.yaml")})
-    raise UsageError(f"unknown {kind} {ref!r}: not a path and no {folder}/{ref}.yaml" + (f" (shipped: {', '.join(known)})" if known else ""))
 
 
 def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: str | Path | None = None) -> RunInputs:
@@ -145,92 +129,52 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
                            strict=strict, adaptive=stepping == "adaptive", dt_long_s=dt_long_s)
     timings = {"compile_s": time.perf_counter() - t0}
     stem = name or output_stem(inputs, alpha, dt_s, stepping)
-    mcap_final = summary_final = None
-    log = None
-    tmp_paths: list[Path] = []
-    stream = None
-    if out_dir is not None and not str(out_dir).strip():
-        raise UsageError("--out is empty: give an output folder")
-    if out_dir is not None:
-        out = Path(out_dir)
-        rows = compiled.n_steps // compiled.params.log_every + 1 if write_log else 0
-        atomic.check_writable(out, needed_bytes=int(rows * LOG_BYTES_PER_ROW * 1.2) + 1_000_000)
-        summary_final = out / f"{stem}.summary.json"
-        if write_log:
-            mcap_final = out / f"{stem}.mcap"
-        for final in (summary_final, mcap_final):
-            if final is not None:
-                atomic.check_target(final)  # before simulating: a folder in the way is found now
+    files = RunFiles(out_dir, stem, write_log=write_log, log_rows=compiled.n_steps // compiled.params.log_every + 1 if write_log else 0)
     try:
+        log = files.open_log(start_ns=time.time_ns(), clutches=compiled.clutch_names, config=_config_docs(inputs, alpha),
+                             run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
         sink = None
-        if mcap_final is not None:
-            tmp = atomic.temp_path(mcap_final)
-            tmp_paths.append(tmp)
-            stream = tmp.open("wb")
-            log = RunLog(stream, start_ns=time.time_ns(), clutches=compiled.clutch_names,
-                         config=_config_docs(inputs, alpha), run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
-            log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {s_to_ms(dt_s):g} ms")
+        if log is not None:
+            log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {s_to_ms(dt_s):g} ms, {stepping} stepping")
 
             def sink(rows: np.ndarray, events: np.ndarray) -> None:
                 log.write_rows(rows, describe_events(events))
 
-        t1 = time.perf_counter()
-        reached = [0.0]
-
-        def track(done_s, total_s):
-            stop.check()  # a SIGTERM asked to stop: end here, like Ctrl-C
-            reached[0] = done_s
-            if progress is not None:
-                progress(done_s, total_s)
-
-        try:
-            res = simulate(compiled, sink=sink, progress=track)
-        except KeyboardInterrupt:
-            raise Interrupted(f"interrupted after {reached[0]:.0f} of {compiled.n_steps * dt_s:.0f} s simulated; "
-                              "nothing was written under a final name") from None
-        except OSError as exc:
-            raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
-        except SimulationFault as fault:
-            if log is not None:
-                assert stream is not None and mcap_final is not None  # the log is written only with both
-                log.event(fault.time_s, FATAL, str(fault), "hdpt")
-                log.finish({"fault": str(fault)})
-                stream.close()
-                stream = None
-                fault_path = mcap_final.with_name(f"{stem}.fault.mcap")
-                atomic.commit(tmp_paths.pop(), fault_path)
-                fault.log_path = fault_path
-            raise
-        timings["simulate_and_log_s"] = time.perf_counter() - t1
+        res = _simulate(compiled, files, sink, progress, out_dir)
+        timings["simulate_and_log_s"] = time.perf_counter() - t0 - timings["compile_s"]
         summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha,
                             density_kg_per_l=veh.engine.fuel_density_kg_per_l)
-        summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path),
-                             "schedule": str(inputs.schedule_path)}
-        try:
-            if log is not None:
-                assert stream is not None  # the log is written only to a stream
-                log.event(compiled.params.t0_s + res.duration_s, INFO,
-                          f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
-                log.finish(flatten({k: v for k, v in summary.items() if k != "inputs"}))
-                stream.close()
-                stream = None
-            if summary_final is not None:
-                tmp = atomic.temp_path(summary_final)
-                tmp_paths.append(tmp)
-                tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-            # both complete: rename the log first, then the summary, so a summary implies its log
-            if mcap_final is not None:
-                atomic.commit(tmp_paths.pop(0), mcap_final)
-            if summary_final is not None:
-                atomic.commit(tmp_paths.pop(0), summary_final)
-        except OSError as exc:
-            raise OutputError(f"cannot write the outputs in {out_dir}: {exc.strerror or exc}") from None
+        summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}
+        if log is not None:
+            log.event(compiled.params.t0_s + res.duration_s, INFO,
+                      f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
+        files.commit(summary, flatten({k: v for k, v in summary.items() if k != "inputs"}))
         timings["total_s"] = time.perf_counter() - t0
-        return RunOutput(summary, res, mcap_final, summary_final, timings)
+        return RunOutput(summary, res, files.mcap_path, files.summary_path, timings)
     finally:
-        if stream is not None:
-            stream.close()
-        atomic.discard(*tmp_paths)
+        files.discard()
+
+
+def _simulate(compiled: Compiled, files: RunFiles, sink, progress, out_dir) -> SimResult:
+    """The simulation, with SIGTERM, Ctrl-C, a full disk and a numerical fault turned into hdpt errors."""
+    reached = [0.0]
+
+    def track(done_s, total_s):
+        stop.check()  # a SIGTERM asked to stop: end here, like Ctrl-C
+        reached[0] = done_s
+        if progress is not None:
+            progress(done_s, total_s)
+
+    try:
+        return simulate(compiled, sink=sink, progress=track)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted after {reached[0]:.0f} of {compiled.n_steps * compiled.params.dt_s:.0f} s simulated; "
+                          "nothing was written under a final name") from None
+    except OSError as exc:
+        raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
+    except SimulationFault as fault:
+        fault.log_path = files.keep_fault_log(fault.time_s, str(fault))
+        raise
 
 
 def _config_docs(inputs: RunInputs, alpha: float) -> dict[str, dict]:

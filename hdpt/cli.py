@@ -167,8 +167,8 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
     from pathlib import Path
 
     from hdpt.api import file_sha256
+    from hdpt.config import load_vehicle
     from hdpt.io import plots
-    from hdpt.spec import load_vehicle
     from hdpt.study.derive import derive
     from hdpt.study.runner import parse_alphas, write_schedule
 
@@ -238,11 +238,11 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
                            log_dir=out / "logs" if write_logs else None, progress=bar)
     finally:
         bar.close()
-    runner.write_json(res, out / "sweep.json")
-    runner.write_csv(({"alpha_deg": a, "cycle": c, **{k: res["cycles"][c][k][i] for k in
-                      ("fuel_kg", "fuel_rel", "fuel_l_per_100km", "shift_count", "speed_error_rms_mps", "trace_violation_s",
-                       *runner.DRIVABILITY_KEYS)}}
-                      for c in res["cycles"] for i, a in enumerate(alphas)), out / "sweep.csv")
+    atomic.write_json(out / "sweep.json", res)
+    atomic.write_csv(out / "sweep.csv", ({"alpha_deg": a, "cycle": c, **{k: res["cycles"][c][k][i] for k in
+                     ("fuel_kg", "fuel_rel", "fuel_l_per_100km", "shift_count", "speed_error_rms_mps", "trace_violation_s",
+                      *runner.DRIVABILITY_KEYS)}}
+                     for c in res["cycles"] for i, a in enumerate(alphas)))
     png = plots.sweep_figure(res, out / "sweep.png")
     names = list(res["cycles"])
     rows = [[f"{a:g}"] + [f"{res['cycles'][c]['fuel_kg'][i]:.3f} ({res['cycles'][c]['fuel_rel'][i]:.3f})" for c in names]
@@ -293,8 +293,8 @@ def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_
                              log_dir=out / "logs" if write_logs else None, progress=bar)
     finally:
         bar.close()
-    runner.write_json(res, out / "compare.json")
-    runner.write_csv(res["rows"], out / "compare.csv")
+    atomic.write_json(out / "compare.json", res)
+    atomic.write_csv(out / "compare.csv", res["rows"])
     png = plots.compare_figure(res, out / "compare.png")
     click.echo(f"fuel saving (economy gain) against {base.name}, by cycle:")
     names = [c.name for c in cands]
@@ -355,7 +355,7 @@ def plot(log, out_dir):
 @click.option("--kind", type=click.Choice(["vehicle", "cycle", "schedule"]), help="File kind (default: detected from the keys).")
 def validate(files, kind):
     """Check vehicle, cycle and schedule files without simulating; list every problem."""
-    from hdpt.spec.validate import validate_file
+    from hdpt.config.validate import validate_file
 
     bad = 0
     for f in files:
@@ -375,6 +375,6 @@ def validate(files, kind):
 @click.argument("kind", type=click.Choice(["vehicle", "cycle", "schedule"]))
 def schema(kind):
     """Print the JSON Schema of a file kind (the files in schemas/ are these)."""
-    from hdpt.spec.validate import json_schema_text
+    from hdpt.config.validate import json_schema_text
 
     click.echo(json_schema_text(kind), nl=False)

@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 
+from hdpt.config import Cycle, Schedule, Vehicle
+from hdpt.config.vehicle import SHIFT_TYPES
 from hdpt.errors import ConfigError, UsageError
 from hdpt.model.driver import DriverParams
 from hdpt.model.engine import EngineParams
@@ -18,8 +20,6 @@ from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_SPEE
 from hdpt.model.torque_converter import ConverterParams
 from hdpt.model.vehicle import VehicleParams
 from hdpt.sim.params import Compiled, SimParams
-from hdpt.spec import Cycle, Schedule, Vehicle
-from hdpt.spec.vehicle import SHIFT_TYPES
 from hdpt.units import BAR, MPH, RPM
 
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from hdpt.api import RunInputs, load_inputs
-from hdpt.spec import Cycle, Schedule, Vehicle
+from hdpt.config import Cycle, Schedule, Vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLES = sorted((ROOT / "vehicles").glob("*.yaml"))

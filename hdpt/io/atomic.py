@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 import shutil
 import stat
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 
 from hdpt.errors import OutputError
@@ -64,3 +67,34 @@ def discard(*paths: Path) -> None:
             p.unlink()
         except OSError:
             pass
+
+
+def write_text(path: Path, text: str) -> None:
+    """``path`` holds ``text`` completely, or is left as it was."""
+    check_target(path)
+    tmp = temp_path(path)
+    try:
+        tmp.write_text(text)
+        commit(tmp, path)
+    finally:
+        discard(tmp)
+
+
+def write_json(path: Path, obj: dict) -> None:
+    """A JSON document (no NaN or infinity), written atomically."""
+    write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def write_csv(path: Path, rows: Iterable[dict]) -> None:
+    """Rows of dicts with the first row's keys as the header, written atomically."""
+    rows = list(rows)
+    check_target(path)
+    tmp = temp_path(path)
+    try:
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else [])
+            w.writeheader()
+            w.writerows(rows)
+        commit(tmp, path)
+    finally:
+        discard(tmp)

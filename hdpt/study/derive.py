@@ -20,10 +20,10 @@ import numpy as np
 
 from hdpt import __version__
 from hdpt.compile import compile_run
+from hdpt.config import Cycle, Schedule, Vehicle
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.sim.layout import LOG
 from hdpt.sim.run import simulate
-from hdpt.spec import Cycle, Schedule, Vehicle
 from hdpt.study.fit import bin_by_speed, first_crossing, fit_line
 from hdpt.units import MPH, RPM, frac_to_pct, per_s_to_per_h
 

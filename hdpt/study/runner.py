@@ -20,15 +20,15 @@ from dataclasses import asdict, dataclass
 from functools import lru_cache
 from multiprocessing import active_children, get_context
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import yaml
 
 from hdpt import _jit_cache, stop
-from hdpt.api import RunInputs, file_sha256, resolve_file, run
+from hdpt.api import RunInputs, file_sha256, run
+from hdpt.config import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
 from hdpt.errors import Interrupted, SimulationFault, UsageError
 from hdpt.io import atomic
-from hdpt.spec import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle
 from hdpt.study.derive import Derivation, DeriveSettings, derive
 from hdpt.units import frac_to_pct
 
@@ -145,13 +145,7 @@ def schedule_yaml(sched: Schedule) -> str:
 
 def write_schedule(sched: Schedule, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic.check_target(path)
-    tmp = atomic.temp_path(path)
-    try:
-        tmp.write_text(schedule_yaml(sched))
-        atomic.commit(tmp, path)
-    finally:
-        atomic.discard(tmp)
+    atomic.write_text(path, schedule_yaml(sched))
 
 
 def derived_schedule(vehicle_path: Path, alpha: float, settings: DeriveSettings, *, vehicle: Vehicle | None = None,
@@ -366,27 +360,3 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
 
 def _sched_label(cfg: Config) -> str:
     return "derived" if cfg.schedule == "derived" else Path(cfg.schedule).stem
-
-
-def write_json(obj: dict, path: Path) -> None:
-    tmp = atomic.temp_path(path)
-    try:
-        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
-        atomic.commit(tmp, path)
-    finally:
-        atomic.discard(tmp)
-
-
-def write_csv(rows: Iterable[dict], path: Path) -> None:
-    import csv
-
-    rows = list(rows)
-    tmp = atomic.temp_path(path)
-    try:
-        with tmp.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
-        atomic.commit(tmp, path)
-    finally:
-        atomic.discard(tmp)

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from hdpt.cli import main
-from hdpt.spec import load_schedule, load_vehicle
+from hdpt.config import load_schedule, load_vehicle
 from hdpt.study.derive import DeriveSettings, derive, max_upshift_mph, min_upshift_mph
 from hdpt.study.runner import DRIVABILITY_KEYS
 from tests.conftest import HD16T, ROOT

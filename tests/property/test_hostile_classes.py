@@ -7,8 +7,8 @@ import time
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hdpt.config import load_cycle
 from hdpt.errors import ConfigError, UsageError
-from hdpt.spec import load_cycle
 from hdpt.study.runner import parse_alphas, parse_config
 from tests.conftest import HD16T, make_vehicle
 

@@ -6,7 +6,7 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from hdpt.spec import Vehicle
+from hdpt.config import Vehicle
 from tests.conftest import HD16T
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from hdpt.compile import RPM, converter_capacity_nms2, converter_params, gearbox_params
+from hdpt.config.vehicle import TorqueConverter
 from hdpt.model.driver import FOOT_BRAKE, FOOT_THROTTLE, DriverParams, pedals
 from hdpt.model.gearbox import capacity_in_nm, clamp_force, piston_step, profile_pressure, slip_factor, through
 from hdpt.model.torque_converter import torques
 from hdpt.model.vehicle import VehicleParams, advance, road_load
-from hdpt.spec.vehicle import TorqueConverter
 from tests.conftest import make_vehicle
 
 TC_TABLE = dict(speed_ratio=[0.0, 0.5, 1.0, 1.5], torque_ratio=[2.0, 1.5, 1.0, 1.0])

@@ -8,7 +8,7 @@ import yaml
 from click.testing import CliRunner
 
 from hdpt.cli import main
-from hdpt.spec.validate import detect_kind, json_schema_text
+from hdpt.config.validate import detect_kind, json_schema_text
 from tests.conftest import CYCLES, HD16T, ROOT, SCHEDULES, VEHICLES
 
 SHIPPED = [(p, "vehicle") for p in VEHICLES] + [(p, "cycle") for p in CYCLES] + [(p, "schedule") for p in SCHEDULES]

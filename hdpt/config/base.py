@@ -67,7 +67,7 @@ def _short(cell: str) -> str:
 
 def read_csv_columns(path: Path) -> dict[str, list[float]]:
     """Numeric CSV with a header row -> {column: values}. Errors name the file and line."""
-    from hdpt.spec.yaml_io import read_limited
+    from hdpt.config.yaml_io import read_limited
 
     if not path.exists():
         raise ValueError(f"CSV file {path} does not exist")

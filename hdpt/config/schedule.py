@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hdpt.spec.base import Spec, at_key, same_length, strictly_increasing
+from hdpt.config.base import Spec, at_key, same_length, strictly_increasing
 
 
 class FixedGear(Spec):

@@ -9,7 +9,7 @@ from typing import Literal
 import numpy as np
 from pydantic import ConfigDict, Field, ValidationInfo, model_validator
 
-from hdpt.spec.base import (
+from hdpt.config.base import (
     SCHEMA_VERSION,
     CsvBacked,
     Spec,

@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hdpt.errors import ConfigError
-from hdpt.spec import KINDS, validate_doc
-from hdpt.spec.yaml_io import load_yaml
+from hdpt.config import KINDS, validate_doc
+from hdpt.config.files import resolve_file
+from hdpt.config.yaml_io import load_yaml
+from hdpt.errors import ConfigError, UsageError
 
 SCHEMA_DIR_NAME = "schemas"
 
@@ -40,9 +41,6 @@ def validate_file(path: str | Path, kind: str | None = None) -> tuple[str | None
         return kind, exc.format().splitlines()
     problems = []
     if kind == "vehicle":
-        from hdpt.api import resolve_file
-        from hdpt.errors import UsageError
-
         for key, k in (("default_cycle", "cycle"), ("default_schedule", "schedule")):
             try:
                 ref = resolve_file(getattr(model, key), k, path)

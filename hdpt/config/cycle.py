@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hdpt.spec.base import CsvBacked, at_key, same_length
+from hdpt.config.base import CsvBacked, at_key, same_length
 from hdpt.units import frac_to_pct, kmh_to_mps, mph_to_mps, pct_to_frac
 
 MAX_CYCLE_S = 1e6  # a drive cycle longer than this is refused (the long-haul day is 83,042 s)

@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from hdpt.config import load_cycle, load_schedule, load_vehicle
 from hdpt.errors import ConfigError
-from hdpt.spec import load_cycle, load_schedule, load_vehicle
 from tests.conftest import CYCLES, HD16T, SCHEDULES, VEHICLES
 
 HD16T_TEXT = HD16T.read_text()

@@ -9,13 +9,14 @@ from typing import TypeVar
 from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
+from hdpt.config.cycle import Cycle
+from hdpt.config.files import resolve_file
+from hdpt.config.schedule import Schedule
+from hdpt.config.vehicle import Vehicle
+from hdpt.config.yaml_io import LoadedYaml, load_yaml
 from hdpt.errors import ConfigError
-from hdpt.spec.cycle import Cycle
-from hdpt.spec.schedule import Schedule
-from hdpt.spec.vehicle import Vehicle
-from hdpt.spec.yaml_io import LoadedYaml, load_yaml
 
-__all__ = ["Cycle", "Schedule", "Vehicle", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "KINDS"]
+__all__ = ["Cycle", "Schedule", "Vehicle", "resolve_file", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "KINDS"]
 
 KINDS: dict[str, type[BaseModel]] = {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule}
 
@@ -56,7 +57,7 @@ def validation_problems(exc: ValidationError, doc: LoadedYaml) -> list[tuple[str
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
         msg = _message(err)
         m = _AT_KEY.match(msg)
-        if m:  # a validator named the key (see hdpt.spec.base.at_key)
+        if m:  # a validator named the key (see hdpt.config.base.at_key)
             loc += tuple(int(x) if x.isdigit() else x for x in m.group(1).split("."))
             msg = msg[m.end() :]
         where = _format_loc(loc)
