@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -43,3 +44,29 @@ def inputs_with(vehicle: Vehicle | None = None, cycle: Cycle | None = None, sche
 @pytest.fixture(scope="session")
 def hd16t_inputs() -> RunInputs:
     return load_inputs(HD16T)
+
+
+# ----------------------------------------------------------------------------- comparing long logs
+
+
+def assert_approx(actual, expected, *, rel: float | None = None, abs: float | None = None) -> None:
+    """``assert actual == pytest.approx(expected, rel=rel, abs=abs)``, vectorised for long arrays.
+
+    pytest.approx compares element by element in Python: tens of seconds on a 1.9-million-row log.
+    Same tolerance as pytest.approx: max(rel·|expected|, abs), rel 1e-6 and abs 1e-12 by default,
+    abs alone when only abs is given; equal values (infinities too) pass, NaN never does."""
+    a = np.asarray(actual, dtype=float)
+    e = np.asarray(expected, dtype=float)
+    assert e.ndim == 0 or a.shape == e.shape, f"shapes differ: {a.shape} != {e.shape}"
+    e = np.broadcast_to(e, a.shape)
+    if rel is None and abs is not None:
+        tol = np.full(a.shape, abs)
+    else:
+        tol = np.maximum((1e-6 if rel is None else rel) * np.abs(e), 1e-12 if abs is None else abs)
+    with np.errstate(invalid="ignore"):
+        ok = (a == e) | (np.abs(a - e) <= tol)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        i = bad[0]
+        raise AssertionError(f"{bad.size} of {a.size} values outside the tolerance; the first, at index {i}: "
+                             f"{a.flat[i]!r} != {e.flat[i]!r} ± {tol.flat[i]!r}")

@@ -17,7 +17,7 @@ from hdpt.errors import ConfigError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
 from hdpt.summary import shift_records
-from tests.conftest import HD16T, inputs_with, make_cycle, make_vehicle
+from tests.conftest import HD16T, assert_approx, inputs_with, make_cycle, make_vehicle
 
 RPM = math.pi / 30
 MPH = 0.44704
@@ -137,7 +137,7 @@ def test_fuel_recomputed_from_the_map(ftp):
     neg = ~pos
     q[neg] = zero[neg] * np.clip((tq[neg] - mot[neg]) / -mot[neg], 0.0, 1.0)  # motoring → 0 N·m, linear
     q[ftp[K.L_CUT] == 1] = 0.0
-    assert ftp[K.L_FUELR] == pytest.approx(q, rel=1e-9, abs=1e-12)
+    assert_approx(ftp[K.L_FUELR], q, rel=1e-9, abs=1e-12)
     assert np.sum(q) * 1e-3 == pytest.approx(ftp.result.acc[K.A_FUEL_KG], rel=1e-9)
 
 
@@ -147,15 +147,15 @@ def test_road_loads_recomputed_from_the_speed(ftp):
     th = np.arctan(ftp[K.L_GRADE])
     f_roll = b.mass_kg * b.gravity_mps2 * b.rolling_resistance_coefficient * np.cos(th)
     f_aero = 0.5 * b.air_density_kg_per_m3 * b.drag_area_m2 * v * np.abs(v)
-    assert ftp[K.L_FRR] == pytest.approx(f_roll, rel=1e-12)
-    assert ftp[K.L_FAERO] == pytest.approx(f_aero, rel=1e-12)
+    assert_approx(ftp[K.L_FRR], f_roll, rel=1e-12)
+    assert_approx(ftp[K.L_FAERO], f_aero, rel=1e-12)
     # energies from the logged speed against the audit (left-point vs mid-step speeds: 0.1 %)
     audit = run(ftp.inputs, write_log=False).summary["energy_audit"]
     assert np.sum(f_aero * v) * 1e-3 == pytest.approx(audit["aero_drag_j"], rel=1e-3)
     moving = v > 0
     assert np.sum(f_roll[moving] * v[moving]) * 1e-3 == pytest.approx(audit["rolling_resistance_j"], rel=2e-3)
     aux = ftp.inputs.vehicle.engine.accessory_load.power_kw[0] * 1000.0
-    assert ftp[K.L_PAUX] == pytest.approx(aux, rel=1e-12)
+    assert_approx(ftp[K.L_PAUX], aux, rel=1e-12)
     assert audit["accessory_j"] == pytest.approx(aux * 1874.0, rel=1e-3)
 
 
@@ -167,8 +167,8 @@ def test_converter_law_at_logged_samples(ftp):
     c = np.interp(i[m], tc.speed_ratio, tc.input_torque_at_reference_nm) / (tc.reference_speed_rpm * RPM) ** 2
     k = np.interp(i[m], tc.speed_ratio, tc.torque_ratio)
     t_p = c * w_p[m] ** 2
-    assert ftp[K.L_TP][m] == pytest.approx(t_p, rel=1e-9, abs=1e-9)
-    assert ftp[K.L_TT][m] == pytest.approx(k * t_p, rel=1e-9, abs=1e-9)
+    assert_approx(ftp[K.L_TP][m], t_p, rel=1e-9, abs=1e-9)
+    assert_approx(ftp[K.L_TT][m], k * t_p, rel=1e-9, abs=1e-9)
     loss = ftp[K.L_TP][m] * w_p[m] - ftp[K.L_TT][m] * w_t[m]
     assert loss.min() >= -1e-6  # the converter never gives out more than it takes in
 
