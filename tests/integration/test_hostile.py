@@ -220,6 +220,7 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
         assert not f.exists() or f.read_bytes()[:2] != b"\xff\xfe"
 
 
+@pytest.mark.slow
 def test_sigterm_ends_a_study_and_its_workers(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hdpt", "sweep-alpha", str(HD16T), "--cycles", "ftp75,us06,udds",
                           "--alpha", "5:85:5", "--jobs", "2", "--out", str(tmp_path / "o")],
@@ -306,6 +307,7 @@ def test_a_fuel_map_csv_with_holes_is_named_without_listing_them_all(tmp_path):
     assert time.monotonic() - t0 < 10
 
 
+@pytest.mark.slow
 def test_sigterm_to_the_whole_process_group_of_a_study(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hdpt", "compare-schedules", str(HD16T), "--cycles", "long_haul_truck,nycc",
                           "--candidate", "alpha=65,schedule=baseline_engine_speed", "--jobs", "2", "--log",

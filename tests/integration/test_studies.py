@@ -128,6 +128,7 @@ def test_bad_study_arguments_exit_2(tmp_path, args, msg):
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
+@pytest.mark.slow
 def test_plot_command_writes_four_figures(tmp_path):
     from hdpt.api import load_inputs, run
 

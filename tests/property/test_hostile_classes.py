@@ -4,6 +4,7 @@ or a clean ConfigError / UsageError, never another exception, and never in more 
 import math
 import time
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -51,6 +52,7 @@ def test_any_alpha_text_parses_or_is_refused(text):
     assert 0 < len(alphas) <= 90 and all(0 < a < 90 for a in alphas)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.integers(1, 12), st.integers(1, 12))
 def test_alias_structures_are_expanded_or_refused_quickly(tmp_path_factory, depth, breadth):

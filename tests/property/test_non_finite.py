@@ -33,6 +33,7 @@ def _set(doc, path, value):
     doc[path[-1]] = value
 
 
+@pytest.mark.slow  # a validation per number of the vehicle file
 @pytest.mark.parametrize("value", [math.nan, -math.inf], ids=["nan", "-inf"])
 def test_every_number_must_be_finite(value):
     assert len(PATHS) > 100
