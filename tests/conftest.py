@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from hdpt.api import RunInputs, load_inputs
+from hdpt.api import RunInputs, RunOutput, load_inputs, run
 from hdpt.spec import Cycle, Schedule, Vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,6 +48,40 @@ def hd16t_inputs() -> RunInputs:
     return load_inputs(HD16T)
 
 
+# ----------------------------------------------------------------------------- runs shared between tests
+
+def shipped_case(*files: Path, slow_cycles=("long_haul_truck",)):
+    """A pytest.param of shipped files (vehicle, cycle[, schedule]) for a test that calls shipped_run():
+    tests of one vehicle × cycle go to one xdist worker (one group each, so the groups still spread
+    over the workers), where the run they share is simulated once. The long-haul runs are slow."""
+    vehicle, cycle = files[:2]
+    marks = [pytest.mark.xdist_group(f"shipped-{vehicle.stem}-{cycle.stem}")]
+    if cycle.stem in slow_cycles:
+        marks.append(pytest.mark.slow)
+    return pytest.param(*files, id="-".join(f.stem for f in files), marks=marks)
+
+
+@functools.lru_cache(maxsize=None)
+def _shipped_inputs(vehicle: Path, cycle: Path | None, schedule: Path | None) -> RunInputs:
+    return load_inputs(vehicle, cycle=cycle, schedule=schedule)
+
+
+@functools.lru_cache(maxsize=None)
+def _shipped_run(vehicle: Path, cycle: Path, schedule: Path, alpha_deg: float | None, dt_s: float) -> RunOutput:
+    return run(_shipped_inputs(vehicle, cycle, schedule), alpha_deg=alpha_deg, dt_s=dt_s, write_log=False)
+
+
+def shipped_run(vehicle: Path = HD16T, cycle: Path | None = None, schedule: Path | None = None, *,
+                alpha_deg: float | None = None, dt_s: float = 1e-3) -> RunOutput:
+    """``run(load_inputs(vehicle, cycle, schedule), alpha_deg=..., dt_s=..., write_log=False)`` of files on
+    disk, simulated once per test process: the golden tests, the energy audit and the physics tests
+    ask for the same runs. The cycle and schedule default to the vehicle's. Each call gets its own
+    copy of the summary; the SimResult is shared and must not be changed."""
+    inputs = _shipped_inputs(vehicle, cycle, schedule)
+    out = _shipped_run(inputs.vehicle_path.resolve(), inputs.cycle_path.resolve(), inputs.schedule_path.resolve(), alpha_deg, dt_s)
+    return dataclasses.replace(out, summary=copy.deepcopy(out.summary))
+
+
 # ----------------------------------------------------------------------------- comparing long logs
 
 
@@ -70,3 +106,12 @@ def assert_approx(actual, expected, *, rel: float | None = None, abs: float | No
         i = bad[0]
         raise AssertionError(f"{bad.size} of {a.size} values outside the tolerance; the first, at index {i}: "
                              f"{a.flat[i]!r} != {e.flat[i]!r} ± {tol.flat[i]!r}")
+
+
+def pytest_collection_modifyitems(config, items):
+    """``--dist loadgroup``: a test without an xdist_group goes with its file (as ``--dist loadfile``
+    would send it, so a module's fixtures are built once); the tests of a shipped_case() go with the
+    others of the same vehicle × cycle, to the worker that simulates their shared run."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

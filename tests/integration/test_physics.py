@@ -5,20 +5,20 @@ import math
 import numpy as np
 import pytest
 
-from hdpt.api import load_inputs, run
+from hdpt.api import run
 from hdpt.compile import compile_run
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
-from tests.conftest import CYCLES, VEHICLES, inputs_with, make_cycle, make_vehicle
+from tests.conftest import CYCLES, HD16T, VEHICLES, inputs_with, make_cycle, make_vehicle, shipped_case, shipped_run
 
 RPM = math.pi / 30
 
 
-@pytest.mark.parametrize("cycle", CYCLES, ids=lambda p: p.stem)
-@pytest.mark.parametrize("vehicle", VEHICLES, ids=lambda p: p.stem)
+# the same runs (with the vehicle's own schedule) as the golden tests (tests/regression/test_golden.py)
+@pytest.mark.parametrize("vehicle, cycle", [shipped_case(v, c) for v in VEHICLES for c in CYCLES])
 def test_energy_audit_closes_every_vehicle_and_cycle(vehicle, cycle):
-    out = run(load_inputs(vehicle, cycle=cycle), write_log=False)
+    out = shipped_run(vehicle, cycle)
     e = out.summary["energy_audit"]
     assert abs(e["residual_frac"]) < 1e-6  # "well under 1 %": the audit closes to round-off
     assert e["engine_work_positive_j"] > 0 and e["fuel_energy_j"] > e["engine_work_positive_j"]
@@ -40,16 +40,16 @@ def test_ftp75_uses_engine_braking_and_fuel_cut(hd16t_inputs):
     assert out.result.log[:, K.L_CUT].max() == 1.0
 
 
-def test_halving_the_step_changes_ftp75_fuel_by_under_half_a_percent(hd16t_inputs):
-    f1 = run(hd16t_inputs, dt_s=1e-3, write_log=False).summary["fuel_kg"]
-    f05 = run(hd16t_inputs, dt_s=5e-4, write_log=False).summary["fuel_kg"]
+def test_halving_the_step_changes_ftp75_fuel_by_under_half_a_percent():
+    f1 = shipped_run(HD16T, dt_s=1e-3).summary["fuel_kg"]
+    f05 = shipped_run(HD16T, dt_s=5e-4).summary["fuel_kg"]
     assert abs(f1 - f05) / f05 < 0.005
 
 
 def test_a_5_ms_step_runs_and_a_10_ms_step_is_refused_for_the_converter(hd16t_inputs):
     # the pistons are integrated exactly, so they no longer limit the step: 5 ms runs, within 0.5 %
-    f5 = run(hd16t_inputs, dt_s=5e-3, write_log=False).summary["fuel_kg"]
-    f1 = run(hd16t_inputs, dt_s=1e-3, write_log=False).summary["fuel_kg"]
+    f5 = shipped_run(HD16T, dt_s=5e-3).summary["fuel_kg"]
+    f1 = shipped_run(HD16T, dt_s=1e-3).summary["fuel_kg"]
     assert abs(f5 - f1) / f1 < 0.005
     with pytest.raises(UsageError, match=r"turbine_inertia_kgm2.*largest stable step is 7\.\d+ ms") as e:
         run(hd16t_inputs, dt_s=1e-2, write_log=False)
@@ -90,6 +90,7 @@ def test_stands_still_with_the_brake_held(hd16t_inputs):
     assert log[-1, K.L_WE] == pytest.approx(600 * RPM, rel=0.02)
 
 
+@pytest.mark.slow  # FTP-75 logged at every step
 def test_never_rolls_back_on_flat_ground(hd16t_inputs):
     out = run(hd16t_inputs, log_rate_hz=1000)
     assert out.result.log[:, K.L_V].min() >= 0.0
@@ -133,5 +134,5 @@ def test_lockup_engages_and_audit_still_closes():
     out = run(inputs_with(vehicle=veh), log_rate_hz=10)
     assert out.result.log[:, K.L_LOCK].max() == 1.0
     assert abs(out.summary["energy_audit"]["residual_frac"]) < 1e-6
-    base = run(inputs_with(), write_log=False).summary["energy_audit"]["converter_loss_j"]
+    base = shipped_run(HD16T).summary["energy_audit"]["converter_loss_j"]
     assert out.summary["energy_audit"]["converter_loss_j"] < base

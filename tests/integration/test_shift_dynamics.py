@@ -17,7 +17,7 @@ from hdpt.errors import ConfigError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
 from hdpt.summary import shift_records
-from tests.conftest import HD16T, assert_approx, inputs_with, make_cycle, make_vehicle
+from tests.conftest import HD16T, assert_approx, inputs_with, make_cycle, make_vehicle, shipped_run
 
 RPM = math.pi / 30
 MPH = 0.44704
@@ -54,6 +54,7 @@ def ftp():
     return Log1kHz()
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_every_piston_fills_and_returns_over_many_steps(ftp):
     t = ftp[K.L_T]
     stroke = ftp.compiled.params.gb.cl[0, 4]
@@ -73,6 +74,7 @@ def test_every_piston_fills_and_returns_over_many_steps(ftp):
     assert min(returns) >= 0.1 and max(returns) <= 0.3
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
     t, gear, tgt = ftp[K.L_T], ftp[K.L_GEAR], ftp[K.L_TGT]
     starts = np.flatnonzero((tgt[1:] != gear[1:]) & (tgt[:-1] == gear[:-1])) + 1
@@ -85,6 +87,7 @@ def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
     assert {"power_on_upshift", "coast_downshift"} <= types
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_brake_does_not_chatter_and_tracking_holds(ftp):
     brake_on = ftp[K.L_BRK] > 0
     toggles = int(np.sum(brake_on[1:] != brake_on[:-1]))
@@ -100,6 +103,7 @@ def test_brake_does_not_chatter_and_tracking_holds(ftp):
     assert ftp.result.acc[K.A_VIOL_S] == 0.0
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_coast_downshifts_change_the_acceleration_by_under_1_mps2(ftp):
     t = ftp[K.L_T]
     a = np.convolve(ftp[K.L_A], np.ones(100) / 100, mode="same")  # 100 ms mean of the logged acceleration
@@ -112,6 +116,7 @@ def test_coast_downshifts_change_the_acceleration_by_under_1_mps2(ftp):
         assert np.max(np.abs(a[i0:i1] - before)) < 1.0, r
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_shift_quality_within_published_ranges(ftp):
     # heavy-duty AT shift times of 0.3–1.5 s; jerk under about 12 m/s³ (a reference driver's target, README)
     for r in ftp.shifts:
@@ -123,6 +128,7 @@ def test_shift_quality_within_published_ranges(ftp):
     assert q.acc[K.A_HANDOVERS] > 0
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_fuel_recomputed_from_the_map(ftp):
     fm = ftp.inputs.vehicle.engine.fuel_map
     grid = np.asarray(fm.fuel_g_per_s) / 1000.0
@@ -141,6 +147,7 @@ def test_fuel_recomputed_from_the_map(ftp):
     assert np.sum(q) * 1e-3 == pytest.approx(ftp.result.acc[K.A_FUEL_KG], rel=1e-9)
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_road_loads_recomputed_from_the_speed(ftp):
     b = ftp.inputs.vehicle.body
     v = ftp[K.L_V]
@@ -150,7 +157,7 @@ def test_road_loads_recomputed_from_the_speed(ftp):
     assert_approx(ftp[K.L_FRR], f_roll, rel=1e-12)
     assert_approx(ftp[K.L_FAERO], f_aero, rel=1e-12)
     # energies from the logged speed against the audit (left-point vs mid-step speeds: 0.1 %)
-    audit = run(ftp.inputs, write_log=False).summary["energy_audit"]
+    audit = shipped_run(HD16T).summary["energy_audit"]
     assert np.sum(f_aero * v) * 1e-3 == pytest.approx(audit["aero_drag_j"], rel=1e-3)
     moving = v > 0
     assert np.sum(f_roll[moving] * v[moving]) * 1e-3 == pytest.approx(audit["rolling_resistance_j"], rel=2e-3)
@@ -159,6 +166,7 @@ def test_road_loads_recomputed_from_the_speed(ftp):
     assert audit["accessory_j"] == pytest.approx(aux * 1874.0, rel=1e-3)
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_converter_law_at_logged_samples(ftp):
     tc = ftp.inputs.vehicle.torque_converter
     w_p, w_t = ftp[K.L_WE], ftp[K.L_WT]
@@ -285,9 +293,9 @@ def test_standing_still_gives_no_per_distance_figures():
     assert s["fuel_l_per_100km"] is None and s["mpg_us"] is None and "no per-distance" in s["per_distance_note"]
 
 
-def test_pedal_activity_does_not_scale_with_the_step(hd16t_inputs):
-    fine = run(hd16t_inputs, dt_s=5e-4, write_log=False).summary["driver"]
-    coarse = run(hd16t_inputs, dt_s=2e-3, write_log=False).summary["driver"]
+def test_pedal_activity_does_not_scale_with_the_step():
+    fine = shipped_run(HD16T, dt_s=5e-4).summary["driver"]
+    coarse = shipped_run(HD16T, dt_s=2e-3).summary["driver"]
     assert fine["brake_toggles"] <= 500 and coarse["brake_toggles"] <= 500
     assert abs(fine["brake_toggles"] - coarse["brake_toggles"]) <= 0.1 * coarse["brake_toggles"]
     assert abs(fine["pedal_handovers"] - coarse["pedal_handovers"]) <= 0.1 * coarse["pedal_handovers"]

@@ -14,8 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hdpt.api import load_inputs, run
-from tests.conftest import CYCLES, SCHEDULES, VEHICLES
+from tests.conftest import CYCLES, SCHEDULES, VEHICLES, shipped_case, shipped_run
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("HDPT_UPDATE_GOLDEN") == "1"
@@ -48,9 +47,10 @@ def _close(a, b, path=""):
         assert math.isclose(a, b, rel_tol=0, abs_tol=tol), f"{path}: {a!r} != golden {b!r}"
 
 
-@pytest.mark.parametrize("vehicle, cycle, schedule", CASES, ids=[f"{v.stem}-{c.stem}-{s.stem}" for v, c, s in CASES])
+# the runs with the vehicle's own schedule are shared with the energy audit (tests/integration/test_physics.py)
+@pytest.mark.parametrize("vehicle, cycle, schedule", [shipped_case(*case) for case in CASES])
 def test_golden_summary(vehicle, cycle, schedule):
-    out = run(load_inputs(vehicle, cycle=cycle, schedule=schedule), write_log=False)
+    out = shipped_run(vehicle, cycle, schedule)
     got = _select(out.summary)
     path = GOLDEN / f"{vehicle.stem}-{cycle.stem}-{schedule.stem}.json"
     if UPDATE:
