@@ -4,13 +4,14 @@ import json
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from hdpt.api import run
 from hdpt.cli import main
@@ -167,6 +168,70 @@ def test_mcap_round_trip(tmp_path):
     assert float(meta["run_summary"]["fuel_kg"]) == pytest.approx(out.summary["fuel_kg"])
     assert attachments["vehicle.json"]["name"] == "hd16t" and attachments["cycle.json"]["name"] == "short"
     assert "schedule.json" in attachments
+
+
+def _mcap_contents(path: Path) -> dict:
+    """Everything a reader sees in an MCAP file, read twice: through the summary and indexes (the
+    seeking reader) and record by record with every CRC checked (the streaming reader)."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        channels = {c.id: (c.topic, c.message_encoding, summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].data)
+                    for c in summary.channels.values()}
+        messages = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, _, m in reader.iter_messages(log_time_order=False)]
+        indexed = [(channels[m.channel_id][0], m.log_time, m.data) for _, _, m in reader.iter_messages()]  # through the indexes, in time order
+        st = summary.statistics
+        stats = (st.message_count, st.message_start_time, st.message_end_time, st.channel_count, st.schema_count,
+                 {channels[cid][0]: n for cid, n in st.channel_message_counts.items()})
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: (a.media_type, a.log_time, a.data) for a in reader.iter_attachments()}
+        n_chunks = len(summary.chunk_indexes)
+    with path.open("rb") as fh:
+        streamed = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, _, m in NonSeekingReader(fh, validate_crcs=True).iter_messages()]
+    return {"channels": sorted(channels.values()), "messages": messages, "indexed": indexed, "streamed": streamed,
+            "stats": stats, "meta": meta, "attachments": attachments, "n_chunks": n_chunks}
+
+
+def test_mcap_fallback_writer_writes_what_the_fast_path_writes(tmp_path, monkeypatch):
+    """FastWriter.add_records appends pre-encoded records to the mcap writer's private chunk builder;
+    without those internals (another mcap version) it falls back to add_message per message. Both
+    must give the same file contents. The wall clock is fixed so the two runs' log times agree."""
+    import types
+
+    import hdpt.api
+    import hdpt.io.mcap_log as ml
+
+    monkeypatch.setattr(hdpt.api, "time", types.SimpleNamespace(time_ns=lambda: 1_700_000_000_123_456_789,
+                                                                perf_counter=time.perf_counter))
+    # 250 s: three kernel segments (three blocks of rows with events among them), many zstd chunks
+    cyc = make_cycle([0, 30, 120, 150, 200, 250], [0, 12, 12, 4, 15, 0], name="short")
+    fast = run(inputs_with(cycle=cyc), out_dir=tmp_path / "fast", log_rate_hz=50)
+    calls = {"add_message": 0}
+    real_add_message = ml.FastWriter.add_message
+
+    def counting_add_message(self, *a, **k):
+        calls["add_message"] += 1
+        return real_add_message(self, *a, **k)
+
+    monkeypatch.setattr(ml.FastWriter, "_internals", lambda self: (None, None))  # the mcap internals are gone
+    monkeypatch.setattr(ml.FastWriter, "add_message", counting_add_message)
+    slow = run(inputs_with(cycle=cyc), out_dir=tmp_path / "fallback", log_rate_hz=50)
+    a, b = _mcap_contents(fast.mcap_path), _mcap_contents(slow.mcap_path)
+    n_rows = 250 * 50  # 50 Hz for 250 s
+    assert a["stats"][0] == 6 * n_rows + a["stats"][5]["/events"] and a["n_chunks"] > 3  # the fast path is the reference
+    assert calls["add_message"] == b["stats"][0]  # every message went through add_message: the fallback ran
+    assert len(b["messages"]) == len(a["messages"]) == a["stats"][0]
+    for key in ("channels", "stats", "meta", "attachments"):
+        assert b[key] == a[key], key
+    for key in ("messages", "indexed", "streamed"):
+        assert len(b[key]) == len(a[key]), key
+        diff = next((i for i, (x, y) in enumerate(zip(a[key], b[key])) if x != y), None)
+        if diff is not None:
+            x, y = b[key][diff], a[key][diff]
+            pytest.fail(f"{key}[{diff}]: fallback {x[:-1]} {x[-1][-40:]!r} != fast path {y[:-1]} {y[-1][-40:]!r}")
+    assert b["n_chunks"] > 3
 
 
 @pytest.mark.skipif(shutil.which("node") is None or not os.environ.get("HDPT_MCAP_CHECK"), reason="set HDPT_MCAP_CHECK to the checker folder")
