@@ -48,6 +48,30 @@ def hd16t_inputs() -> RunInputs:
     return load_inputs(HD16T)
 
 
+class Forbidden(Exception):
+    """Raised by a function that forbid() replaced."""
+
+
+@pytest.fixture
+def forbid(monkeypatch):
+    """``calls = forbid(module, "name")``: during the test, calling ``module.name`` records the call in
+    ``calls`` and raises Forbidden, so a test can assert that a step (simulating, deriving) never
+    started. A test that relies on it should have a sibling showing the guarded name is the one the
+    command calls (see test_the_guards_see_a_run), or the guard could silently guard nothing."""
+
+    def install(module, name: str) -> list:
+        calls: list = []
+
+        def refuse(*args, **kwargs):
+            calls.append((args, kwargs))
+            raise Forbidden(f"{module.__name__}.{name} was called")
+
+        monkeypatch.setattr(module, name, refuse)
+        return calls
+
+    return install
+
+
 # ----------------------------------------------------------------------------- runs shared between tests
 
 def shipped_case(*files: Path, slow_cycles=("long_haul_truck",)):

@@ -17,7 +17,7 @@ from hdpt.api import run
 from hdpt.cli import main
 from hdpt.errors import Interrupted
 from hdpt.sim import kernel as K
-from tests.conftest import HD16T, ROOT, inputs_with, make_cycle
+from tests.conftest import HD16T, ROOT, Forbidden, inputs_with, make_cycle
 
 SHORT = ROOT / "cycles" / "nycc.yaml"  # 598 s
 
@@ -100,7 +100,7 @@ def test_bad_input_exits_2_with_message_and_no_files(tmp_path, case):
     if case not in ("no such file", "unknown stem", "time backwards"):
         assert f"{args[0]}:" in r.stderr  # names the file ...
         if case not in ("missing key",):
-            assert any(ch.isdigit() for ch in r.stderr.split(":")[1])  # ... and the line
+            assert re.search(rf"{re.escape(str(args[0]))}:\d+: ", r.stderr), r.stderr  # ... and the line
     assert not out.exists() or not any(out.iterdir())
 
 
@@ -264,38 +264,52 @@ def test_interrupt_reports_progress_through_the_cli(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, monkeypatch):
+def test_the_guards_see_a_run(tmp_path, forbid):
+    """The "... before simulating" tests below forbid hdpt.api.simulate: it must be what a run calls."""
     import hdpt.api
 
-    # patched where it is called (hdpt.api holds its own reference to simulate)
-    monkeypatch.setattr(hdpt.api, "simulate", lambda *a, **k: pytest.fail("simulated although the output is unusable"))
+    started = forbid(hdpt.api, "simulate")  # hdpt.api holds its own reference to simulate
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--out", str(tmp_path)])
+    assert len(started) == 1 and isinstance(r.exception, Forbidden), r.output
+
+
+def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, forbid):
+    import hdpt.api
+
+    started = forbid(hdpt.api, "simulate")
     (tmp_path / "file").write_text("x")
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "file" / "sub")])
     assert r.exit_code == 2 and "cannot create output directory" in r.stderr
+    assert not started
 
 
-def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch):
-
+def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch, forbid):
+    import hdpt.api
     import hdpt.io.atomic as atomic
 
     def deny(*a, **k):
         raise PermissionError(13, "Permission denied")
 
+    started = forbid(hdpt.api, "simulate")
     monkeypatch.setattr(atomic.tempfile, "mkstemp", deny)
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "ro")])
     assert r.exit_code == 2 and "is not writable: Permission denied" in r.stderr
+    assert not started
 
 
-def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch):
+def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch, forbid):
     import collections
 
+    import hdpt.api
     import hdpt.io.atomic as atomic
 
+    started = forbid(hdpt.api, "simulate")
     usage = collections.namedtuple("usage", "total used free")
     monkeypatch.setattr(atomic.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 5_000_000, 5_000_000))
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path)])
     assert r.exit_code == 2 and re.search(r"5 MB free; this run needs about \d+ MB", r.stderr)
     assert list(tmp_path.iterdir()) == []
+    assert not started
 
 
 def test_disk_full_while_writing_leaves_no_files(tmp_path, monkeypatch):

@@ -12,7 +12,7 @@ import yaml
 from click.testing import CliRunner
 
 from hdpt.cli import main
-from tests.conftest import HD16T, ROOT
+from tests.conftest import HD16T, ROOT, Forbidden
 
 NYCC = ROOT / "cycles" / "nycc.yaml"
 
@@ -146,12 +146,25 @@ def test_bad_arguments(tmp_path, args, msg):
     assert not list(tmp_path.glob("*.yaml"))
 
 
-def test_derive_into_a_path_under_a_file_is_refused_before_deriving(tmp_path):
+def test_the_derive_guard_sees_a_derivation(tmp_path, forbid):
+    """The "... before deriving" tests forbid hdpt.study.derive.derive: it must be what the command calls."""
+    import hdpt.study.derive
+
+    started = forbid(hdpt.study.derive, "derive")
+    r = invoke("derive-schedule", HD16T, "-o", tmp_path / "s.yaml", "--method", "quasi-static")
+    assert len(started) == 1 and isinstance(r.exception, Forbidden), r.output
+
+
+def test_derive_into_a_path_under_a_file_is_refused_before_deriving(tmp_path, forbid):
+    import hdpt.study.derive
+
+    started = forbid(hdpt.study.derive, "derive")
     (tmp_path / "afile").write_text("x")
     t0 = time.monotonic()
     r = invoke("derive-schedule", HD16T, "-o", tmp_path / "afile" / "s.yaml", "--method", "quasi-static")
     _clean(r)
     assert time.monotonic() - t0 < 10
+    assert not started
 
 
 def _stalling(tmp):
@@ -209,6 +222,7 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
     copy = tmp_path / f"numba-{_jit_cache.source_hash()}"
     shutil.copytree(here, copy)
     damaged = [f for f in copy.rglob("*.nbi") if "torques" in f.name or "accessory_torque" in f.name]
+    assert damaged, sorted(f.name for f in copy.rglob("*.nbi"))  # else nothing below is tested
     for f in damaged:
         f.write_bytes(b"\xff\xfe damaged")  # as after a crash while numba wrote it
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"HDPT_CACHE_DIR": str(tmp_path)}
@@ -261,11 +275,14 @@ def test_fair_comparisons_allow_only_a_small_tracking_slack():
     assert tracking_bound(176.4) == pytest.approx(176.4 * 1.02)  # ... or 2 %, whichever is more
 
 
-def test_derive_with_an_unwritable_plot_folder_writes_no_schedule(tmp_path):
+def test_derive_with_an_unwritable_plot_folder_writes_no_schedule(tmp_path, forbid):
+    import hdpt.study.derive
+
+    started = forbid(hdpt.study.derive, "derive")
     out = tmp_path / "s.yaml"
     r = invoke("derive-schedule", HD16T, "-o", out, "--plots", "/proc/hdpt-plots", "--method", "quasi-static")
     _clean(r)
-    assert not out.exists()  # checked before the derivation: nothing half done
+    assert not out.exists() and not started  # checked before the derivation: nothing half done
 
 
 def test_outputs_never_replace_devices_or_folders(tmp_path):
