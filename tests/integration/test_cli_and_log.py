@@ -57,51 +57,7 @@ def test_json_option_and_options_reach_the_run(tmp_path):
     assert r.exit_code == 0 and len(list(tmp_path.iterdir())) == 2
 
 
-def _bad_inputs(tmp: Path) -> dict[str, tuple[list, str]]:
-    text = HD16T.read_text()
-    shutil.copytree(ROOT / "cycles", tmp / "cycles")
-    shutil.copytree(ROOT / "schedules", tmp / "schedules")
-    (tmp / "vehicles").mkdir()
-
-    def vehicle(name, new_text):
-        p = tmp / "vehicles" / f"{name}.yaml"
-        p.write_text(new_text)
-        return p
-
-    d = yaml.safe_load(text)
-    d["torque_converter"]["torque_ratio"][10] = 1.5
-    eff = vehicle("eff", yaml.safe_dump(d, sort_keys=False))
-    back = tmp / "back.yaml"
-    back.write_text("schema_version: 1\nname: back\ntime_s: [0, 2, 1]\nspeed_mps: [0, 1, 1]\n")
-    return {
-        "malformed": ([vehicle("m", text.replace("mass_kg: 16000.0", "mass_kg: [1"))], "malformed YAML"),
-        "unknown key": ([vehicle("u", text.replace("mass_kg: 16000.0", "mass_kg: 16000.0\n  colour: red"))], "body.colour: unknown key"),
-        "missing key": ([vehicle("k", text.replace("  mass_kg: 16000.0\n", ""))], "body.mass_kg: missing required key"),
-        "wrong type": ([vehicle("t", text.replace("mass_kg: 16000.0", "mass_kg: heavy"))], "body.mass_kg: Input should be a valid number"),
-        "out of range": ([vehicle("r", text.replace("mass_kg: 16000.0", "mass_kg: 1.0e9"))], "body.mass_kg: Input should be less than"),
-        "non-monotone": ([vehicle("n", text.replace("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"))], "strictly increasing"),
-        "efficiency": ([eff], "efficiency K·i = 1.2000 exceeds 1"),
-        "time backwards": ([HD16T, "--cycle", back], "time runs backwards"),
-        "no such file": ([tmp / "nope.yaml"], "file does not exist"),
-        "unknown stem": ([HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
-    }
-
-
-@pytest.mark.parametrize("case", ["malformed", "unknown key", "missing key", "wrong type", "out of range", "non-monotone",
-                                  "efficiency", "time backwards", "no such file", "unknown stem"])
-def test_bad_input_exits_2_with_message_and_no_files(tmp_path, case):
-    args, msg = _bad_inputs(tmp_path)[case]
-    out = tmp_path / "out"
-    r = CliRunner().invoke(main, ["run", *map(str, args), "--out", str(out)])
-    assert r.exit_code == 2, r.output
-    assert msg in r.stderr
-    assert r.stderr.startswith("error: ")
-    assert "Traceback" not in r.output
-    if case not in ("no such file", "unknown stem", "time backwards"):
-        assert f"{args[0]}:" in r.stderr  # names the file ...
-        if case not in ("missing key",):
-            assert re.search(rf"{re.escape(str(args[0]))}:\d+: ", r.stderr), r.stderr  # ... and the line
-    assert not out.exists() or not any(out.iterdir())
+# Bad input files (exit 2, the file, key and line named, nothing written): tests/unit/test_spec.py
 
 
 def test_fault_exits_3_and_keeps_only_a_fault_log(tmp_path):

@@ -1,13 +1,20 @@
-"""Configuration errors: each bad input names the file, the key path and the line."""
+"""Configuration errors: each bad input names the file, the key path and the line (loader, command line, schema)."""
 
+import json
+import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
+import jsonschema
 import pytest
 import yaml
+from click.testing import CliRunner
 
+from hdpt.cli import main
 from hdpt.errors import ConfigError
 from hdpt.spec import load_cycle, load_schedule, load_vehicle
-from tests.conftest import CYCLES, HD16T, SCHEDULES, VEHICLES
+from tests.conftest import CYCLES, HD16T, ROOT, SCHEDULES, VEHICLES
 
 HD16T_TEXT = HD16T.read_text()
 
@@ -40,77 +47,97 @@ def test_every_shipped_schedule_loads(path):
     assert load_schedule(path).source
 
 
-def test_malformed_yaml_names_line(tmp_path):
-    p = write(tmp_path, "v.yaml", HD16T_TEXT.replace("mass_kg: 16000.0", "mass_kg: [16000.0"))
-    with pytest.raises(ConfigError) as e:
-        load_vehicle(p)
-    path, line, msg = problem(e.value)
-    assert "malformed YAML" in msg and line is not None and str(p) in str(e.value)
-
-
 def _line_of(text: str, needle: str) -> int:
     return text[: text.index(needle)].count("\n") + 1
 
 
-@pytest.mark.parametrize(
-    "old, new, key, msg",
-    [
-        ("mass_kg: 16000.0", "mass_kg: 16000.0\n  colour: red", "body.colour", "unknown key"),
-        ("  mass_kg: 16000.0\n", "", "body.mass_kg", "missing required key"),
-        ("mass_kg: 16000.0", "mass_kg: heavy", "body.mass_kg", "valid number"),
-        ("mass_kg: 16000.0", "mass_kg: -5", "body.mass_kg", "greater than 500"),
-        ("wheel_radius_m: 0.488", "wheel_radius_m: 0.0", "body.wheel_radius_m", "greater than 0.2"),
-        ("  idle_speed_rpm: 600.0", "  idle_speed_rpm: 600.0\n  idle_speed_rmp: 600.0", "engine.idle_speed_rmp", "unknown key"),
-        ("schema_version: 1", "schema_version: 7", "schema_version", "Input should be 1"),
-    ],
-)
-def test_vehicle_errors(tmp_path, old, new, key, msg):
-    text = HD16T_TEXT.replace(old, new, 1)
-    assert text != HD16T_TEXT
-    p = write(tmp_path, "v.yaml", text)
-    with pytest.raises(ConfigError) as e:
-        load_vehicle(p)
-    path, line, m = problem(e.value)
-    assert path == key and msg in m
-    if "missing" not in msg:
-        assert line == _line_of(text, new.strip().split("\n")[-1].strip())
-
-
-def test_non_monotone_axis_points_at_the_row(tmp_path):
-    text = HD16T_TEXT.replace("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0", 1)
-    assert text != HD16T_TEXT
-    with pytest.raises(ConfigError) as e:
-        load_vehicle(write(tmp_path, "v.yaml", text))
-    path, line, m = problem(e.value)
-    assert path == "engine.torque_time_constant.speed_rpm[2]" and "strictly increasing" in m and line is not None
-
-
-def test_converter_efficiency_above_one(tmp_path):
-    d = yaml.safe_load(HD16T_TEXT)
+def _efficiency_above_one(text: str) -> str:
+    d = yaml.safe_load(text)
     d["torque_converter"]["torque_ratio"][10] = 1.5  # i = 0.8: K·i = 1.2
-    p = tmp_path / "v.yaml"
-    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    return yaml.safe_dump(d, sort_keys=False)
+
+
+ANY = "any"  # the message names some line
+
+
+@dataclass
+class Bad:
+    """A bad file: how it is made from hd16t.yaml (or a cycle text), the key path, the message and
+    the line the loader must report; whether the committed JSON Schema (the editors') rejects it too."""
+
+    id: str
+    text: Callable[[str], str] | str | None  # edits hd16t.yaml's text, or a cycle file's text; None: no file
+    key: str | None
+    msg: str
+    line: int | str | None = ANY  # a line number, ANY, or None (the key is missing: no line)
+    schema: str | None = None  # a regex the schema's complaint matches; None: not checked
+    kind: str = "vehicle"
+
+
+def _edit(old, new):
+    return lambda text: text.replace(old, new, 1)
+
+
+BAD = [
+    Bad("malformed", _edit("mass_kg: 16000.0", "mass_kg: [16000.0"), None, "malformed YAML"),
+    Bad("unknown key", _edit("mass_kg: 16000.0", "mass_kg: 16000.0\n  colour: red"), "body.colour", "unknown key", "colour: red", "colour"),
+    Bad("missing key", _edit("  mass_kg: 16000.0\n", ""), "body.mass_kg", "missing required key", "\nbody:", "mass_kg"),  # the parent's line
+    Bad("wrong type", _edit("mass_kg: 16000.0", "mass_kg: heavy"), "body.mass_kg", "Input should be a valid number", "mass_kg: heavy", "not of type 'number'"),
+    Bad("below range", _edit("mass_kg: 16000.0", "mass_kg: -5"), "body.mass_kg", "greater than 500", "mass_kg: -5", "minimum"),
+    # (PyYAML, which the schema check here uses, reads 1.0e9 as a string: the schema is not asked)
+    Bad("above range", _edit("mass_kg: 16000.0", "mass_kg: 1.0e9"), "body.mass_kg", "Input should be less than", "mass_kg: 1.0e9"),
+    Bad("radius", _edit("wheel_radius_m: 0.488", "wheel_radius_m: 0.0"), "body.wheel_radius_m", "greater than 0.2", "wheel_radius_m: 0.0", "minimum"),
+    Bad("misspelt key", _edit("  idle_speed_rpm: 600.0", "  idle_speed_rpm: 600.0\n  idle_speed_rmp: 600.0"), "engine.idle_speed_rmp",
+        "unknown key", "idle_speed_rmp: 600.0", "idle_speed_rmp"),
+    Bad("schema version", _edit("schema_version: 1", "schema_version: 7"), "schema_version", "Input should be 1", "schema_version: 7", "1 was expected"),
+    Bad("non-monotone", _edit("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"),
+        "engine.torque_time_constant.speed_rpm[2]", "strictly increasing"),
+    Bad("efficiency", _efficiency_above_one, "torque_converter.torque_ratio[10]", "efficiency K·i = 1.2000 exceeds 1"),
+    Bad("time backwards", "schema_version: 1\nname: back\ntime_s: [0, 1, 3, 2]\nspeed_mps: [0, 1, 2, 3]\n", "time_s[3]",
+        "time runs backwards", 3, kind="cycle"),
+    Bad("no such file", None, None, "file does not exist", None),
+]
+
+
+@pytest.mark.parametrize("case", BAD, ids=lambda c: c.id)
+def test_a_bad_file_names_the_file_key_and_line_and_the_command_exits_2(tmp_path, case):
+    # the loader: a ConfigError whose first problem has the key path, the message and the line
+    path = tmp_path / ("v.yaml" if case.kind == "vehicle" else "c.yaml")
+    text = None
+    if case.text is not None:
+        text = case.text(HD16T_TEXT) if callable(case.text) else case.text
+        assert text != HD16T_TEXT
+        path.write_text(text)
+    load = load_vehicle if case.kind == "vehicle" else load_cycle
     with pytest.raises(ConfigError) as e:
-        load_vehicle(p)
-    path, line, m = problem(e.value)
-    assert path == "torque_converter.torque_ratio[10]" and "efficiency K·i = 1.2000 exceeds 1" in m
-    assert line is not None
+        load(path)
+    key, line, msg = problem(e.value)
+    assert case.msg in msg and str(path) in str(e.value)
+    if case.key is not None:
+        assert key == case.key
+    if case.line is None:
+        assert line is None
+    elif case.line == ANY:
+        assert line is not None
+    else:
+        assert line == (case.line if isinstance(case.line, int) else _line_of(text, case.line) + case.line.startswith("\n"))
+    # the command line: exit 2 and one clean message naming the file (and the line), nothing written
+    out = tmp_path / "out"
+    args = [path] if case.kind == "vehicle" else [HD16T, "--cycle", path]
+    r = CliRunner().invoke(main, ["run", *map(str, args), "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert r.stderr.startswith("error: ") and "Traceback" not in r.output
+    where = rf"{re.escape(str(path))}" + (rf":{line}" if line is not None else "") + (rf": {re.escape(key)}" if key else "")
+    assert re.search(where + r": .*" + re.escape(case.msg), r.stderr), r.stderr
+    assert not out.exists() or not any(out.iterdir())
+    # the JSON Schema the editors use rejects what it can describe
+    if case.schema is not None:
+        schema = json.loads((ROOT / "schemas" / f"{case.kind}.schema.json").read_text())
+        with pytest.raises(jsonschema.ValidationError, match=case.schema):
+            jsonschema.validate(yaml.safe_load(text), schema)
 
 
-def test_every_problem_reported_at_once(tmp_path):
-    text = HD16T_TEXT.replace("mass_kg: 16000.0", "mass_kg: -1").replace("drag_area_m2: 5.6", "drag_area_m2: 55")
-    with pytest.raises(ConfigError) as e:
-        load_vehicle(write(tmp_path, "v.yaml", text))
-    keys = {p for p, _, _ in e.value.problems}
-    assert {"body.mass_kg", "body.drag_area_m2"} <= keys
-
-
-def test_cycle_time_backwards(tmp_path):
-    text = "schema_version: 1\nname: back\ntime_s: [0, 1, 3, 2]\nspeed_mps: [0, 1, 2, 3]\n"
-    with pytest.raises(ConfigError) as e:
-        load_cycle(write(tmp_path, "c.yaml", text))
-    path, line, m = problem(e.value)
-    assert path == "time_s[3]" and line == 3 and "time runs backwards" in m
+# every problem of a file reported at once: tests/unit/test_validate_and_schema.py
 
 
 def test_cycle_needs_one_speed_unit(tmp_path):
@@ -123,11 +150,6 @@ def test_cycle_csv_errors_name_the_csv(tmp_path):
     (tmp_path / "c.csv").write_text("time_s,speed_mps\n0,0\n1,abc\n")
     with pytest.raises(ConfigError, match=r"c\.csv:3: column 'speed_mps': not a number"):  # the cell is not echoed
         load_cycle(write(tmp_path, "c.yaml", "schema_version: 1\nname: c\ncsv: c.csv\n"))
-
-
-def test_missing_file():
-    with pytest.raises(ConfigError, match="does not exist"):
-        load_vehicle("no/such/vehicle.yaml")
 
 
 def test_schedule_kind_needs_its_section(tmp_path):

@@ -8,6 +8,8 @@ import yaml
 from click.testing import CliRunner
 
 from hdpt.cli import main
+from hdpt.errors import ConfigError
+from hdpt.spec import load_vehicle
 from hdpt.spec.validate import detect_kind, json_schema_text
 from tests.conftest import CYCLES, HD16T, ROOT, SCHEDULES, VEHICLES
 
@@ -31,27 +33,27 @@ def test_shipped_files_point_at_and_satisfy_their_schema(path, kind):
     assert detect_kind(yaml.safe_load(path.read_text()), path) == kind
 
 
-def test_schema_rejects_what_the_loader_rejects():
-    schema = yaml.safe_load((ROOT / "schemas" / "vehicle.schema.json").read_text())
-    doc = yaml.safe_load(HD16T.read_text())
-    doc["body"]["colour"] = "red"
-    with pytest.raises(jsonschema.ValidationError, match="colour"):
-        jsonschema.validate(doc, schema)
+# that the schema rejects what the loader rejects: tests/unit/test_spec.py (test_a_bad_file_...)
 
 
 def test_validate_ok_and_every_problem_at_once(tmp_path):
     r = CliRunner().invoke(main, ["validate", *map(str, [p for p, _ in SHIPPED])])
     assert r.exit_code == 0 and r.output.count(": ok (") == len(SHIPPED)
-    text = HD16T.read_text().replace("mass_kg: 16000.0", "mass_kg: -1").replace("drag_area_m2: 5.6", "drag_area_m2: 5.6\n  colour: red")
+    text = HD16T.read_text().replace("mass_kg: 16000.0", "mass_kg: -1").replace("drag_area_m2: 5.6", "drag_area_m2: 55\n  colour: red")
     (tmp_path / "v.yaml").write_text(text)
+    with pytest.raises(ConfigError) as e:  # the loader collects them all ...
+        load_vehicle(tmp_path / "v.yaml")
+    assert {"body.mass_kg", "body.drag_area_m2", "body.colour"} <= {p for p, _, _ in e.value.problems}
     (tmp_path / "c.yaml").write_text("schema_version: 1\nname: c\ntime_s: [0, 1]\nspeed_mps: [0, -1]\n")
     r = CliRunner().invoke(main, ["validate", str(tmp_path / "v.yaml"), str(tmp_path / "c.yaml"), str(HD16T)])
     assert r.exit_code == 2
     err = r.stderr
     lines = text.splitlines()
     mass_line = lines.index("  mass_kg: -1") + 1
+    drag_line = lines.index("  drag_area_m2: 55") + 1
     colour_line = lines.index("  colour: red") + 1
-    assert f"v.yaml:{mass_line}: body.mass_kg: Input should be greater than 500" in err
+    assert f"v.yaml:{mass_line}: body.mass_kg: Input should be greater than 500" in err  # ... and validate prints them all
+    assert f"v.yaml:{drag_line}: body.drag_area_m2: Input should be less than 20" in err
     assert f"v.yaml:{colour_line}: body.colour: unknown key" in err
     assert "c.yaml:4: speed_mps[1]: speed_mps must be >= 0" in err
     assert "2 of 3 file(s) have problems" in err
