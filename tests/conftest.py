@@ -32,6 +32,13 @@ def make_vehicle(changes=None, path: Path = HD16T) -> Vehicle:
     return Vehicle.model_validate(d, context={"base_dir": path.parent})
 
 
+def stalling_engine(d: dict) -> None:
+    """Change a vehicle dict so that its engine stalls at idle: no idle governor, a converter five times as stiff."""
+    d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
+    d["engine"].pop("accessory_load")  # a 1 N·m governor could not carry it: validation refuses that
+    d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
+
+
 def make_cycle(time_s, speed_mps, name="test", grade_frac=None) -> Cycle:
     return Cycle(schema_version=1, name=name, time_s=list(time_s), speed_mps=list(speed_mps),
                  grade_frac=None if grade_frac is None else list(grade_frac))

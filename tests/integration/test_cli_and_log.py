@@ -15,9 +15,9 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from hdpt.api import run
 from hdpt.cli import main
-from hdpt.errors import Interrupted
+from hdpt.errors import Interrupted, SimulationFault
 from hdpt.sim import kernel as K
-from tests.conftest import HD16T, ROOT, Forbidden, inputs_with, make_cycle
+from tests.conftest import HD16T, ROOT, Forbidden, inputs_with, make_cycle, make_vehicle, stalling_engine
 
 SHORT = ROOT / "cycles" / "nycc.yaml"  # 598 s
 
@@ -60,11 +60,17 @@ def test_json_option_and_options_reach_the_run(tmp_path):
 # Bad input files (exit 2, the file, key and line named, nothing written): tests/unit/test_spec.py
 
 
-def test_fault_exits_3_and_keeps_only_a_fault_log(tmp_path):
+def test_engine_stall_is_a_fault_with_time_and_state(tmp_path):
+    # the API: a SimulationFault that says when, and the state then
+    with pytest.raises(SimulationFault) as e:
+        run(inputs_with(vehicle=make_vehicle(stalling_engine), cycle=make_cycle([0, 60], [0, 0])), write_log=False)
+    assert e.value.kind == "engine_stall"
+    assert 0 < e.value.time_s < 60
+    assert e.value.state["spd_engine_rpm"] < 300
+    assert "t = " in str(e.value) and "spd_engine_rpm=" in str(e.value)
+    # the command line: exit 3, the fault on stderr, and only the log up to the fault is kept
     d = yaml.safe_load(HD16T.read_text())
-    d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
-    d["engine"].pop("accessory_load")  # a 1 N·m governor could not carry it: validation refuses that
-    d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
+    stalling_engine(d)
     (tmp_path / "vehicles").mkdir()
     p = tmp_path / "vehicles" / "weak.yaml"
     p.write_text(yaml.safe_dump(d, sort_keys=False))

@@ -1,5 +1,6 @@
 """Hostile and degenerate input through the CLI: a clean error and exit code, quickly, nothing left behind."""
 
+import math
 import os
 import signal
 import subprocess
@@ -10,9 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 from click.testing import CliRunner
+from pydantic import ValidationError
 
 from hdpt.cli import main
-from tests.conftest import HD16T, ROOT, Forbidden
+from tests.conftest import HD16T, ROOT, Forbidden, make_vehicle, stalling_engine
 
 NYCC = ROOT / "cycles" / "nycc.yaml"
 
@@ -109,9 +111,17 @@ def test_a_csv_that_is_not_a_regular_file_is_refused(tmp_path):
     (lambda d: d["engine"]["fuel_map"]["fuel_g_per_s"][3].__setitem__(4, 1e300), "above 1000"),
     (lambda d: d["body"].update(max_brake_deceleration_mps2=float("inf")), "finite number"),
     (lambda d: d["gearbox"]["shift"].update(line_pressure_bar=float("nan")), "finite number"),
-])
+    (lambda d: d["gearbox"]["shift_profiles"]["power_on_upshift"].update(pressure_bar=[2.5, 2.5, math.nan, 7.0]), "finite number"),
+    (lambda d: d["driver"].update(throttle_rate_per_s=math.inf), "finite number"),
+    (lambda d: d["engine"]["accessory_load"].update(power_kw=[20.0]), "accessories take 318 N·m at idle"),
+    (lambda d: d["gearbox"]["clutches"]["CL"].update(piston_damping_n_s_per_m=1265.0), "damping ratio"),
+    (lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(pressure_bar=[1.0, 1.0, 1.0, 1.0]), "cannot close clutch"),
+], ids=["stall above idle", "fuel rate", "inf brake", "nan line pressure", "nan profile pressure", "inf pedal rate",
+        "accessories above the governor", "piston damping", "profile too weak to close"])
 def test_bad_vehicle_values(tmp_path, change, msg):
-    r = invoke("run", _vehicle(tmp_path, change), "--cycle", NYCC, "--no-log", "--out", tmp_path / "o")
+    with pytest.raises(ValidationError, match=msg):  # the model ...
+        make_vehicle(change)
+    r = invoke("run", _vehicle(tmp_path, change), "--cycle", NYCC, "--no-log", "--out", tmp_path / "o")  # ... and the command
     _clean(r)
     assert msg in r.stderr
 
@@ -122,20 +132,23 @@ def test_bad_vehicle_values(tmp_path, change, msg):
     (["run", HD16T, "--log-rate-hz", "nan", "--no-log"], "log rate"),
     (["run", HD16T, "--cycle", "", "--no-log"], "--cycle is empty"),
     (["run", HD16T, "--cycle", ROOT / "cycles" / "nycc.csv", "--no-log"], "looks like a CSV table: wrap it in a cycle file"),
-    (["sweep-alpha", HD16T, "--alpha", "5:85:1e-8"], "than the limit of 90"),
-    (["sweep-alpha", HD16T, "--alpha", "-1e308:1e308:1e306"], "than the limit of 90"),
     (["run", HD16T, "--log-rate-hz", "1e-300"], "0.001 Hz"),
     (["run", HD16T, "--no-log", "--out", ""], "--out is empty"),
     (["compare-schedules", HD16T, "--candidate", "alpha=65,schedule=derived,schedule=baseline_engine_speed"], "given twice"),
-    (["sweep-alpha", HD16T, "--alpha", "5:inf:10"], "finite numbers"),
     (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "nan"], "accelerations must be finite"),
     (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "1e-6"], "accelerations must be finite"),
     (["derive-schedule", HD16T, "-o", "x.yaml", "--hysteresis-mph", "-5"], "hysteresis"),
     (["derive-schedule", HD16T, "-o", "x.yaml", "--min-upshift-mph", "1000"], "minimum upshift speed"),
     (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=../../escape"], "becomes part of output file names"),
     (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=a/b"], "becomes part of output file names"),
+    (["run", HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
+    (["sweep-alpha", HD16T, "--cycles", "ftp75,nosuch"], "unknown cycle 'nosuch'"),
+    (["derive-schedule", HD16T, "--alpha", "95", "-o", "x.yaml"], "strictly between 0 and 90"),
+    (["compare-schedules", HD16T, "--candidate", "alpha=40"], "schedule= is required"),
+    (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=nosuch"], "unknown schedule 'nosuch'"),
 ])
 def test_bad_arguments(tmp_path, args, msg):
+    """Run in an empty folder: the default outputs (runs/, studies/..., -o x.yaml) would land there."""
     os.chdir(tmp_path)
     try:
         r = invoke(*args)
@@ -143,7 +156,7 @@ def test_bad_arguments(tmp_path, args, msg):
         os.chdir(ROOT)
     _clean(r)
     assert msg in r.stderr, r.stderr
-    assert not list(tmp_path.glob("*.yaml"))
+    assert not list(tmp_path.iterdir())  # nothing written, not even an empty output folder
 
 
 def test_the_derive_guard_sees_a_derivation(tmp_path, forbid):
@@ -167,16 +180,8 @@ def test_derive_into_a_path_under_a_file_is_refused_before_deriving(tmp_path, fo
     assert not started
 
 
-def _stalling(tmp):
-    def weak(d):
-        d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
-        d["engine"].pop("accessory_load")
-        d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
-    return _vehicle(tmp, weak)
-
-
 def test_a_fault_inside_the_process_pool_exits_3(tmp_path):
-    v = _stalling(tmp_path)
+    v = _vehicle(tmp_path, stalling_engine)
     c = _cycle(tmp_path, "time_s: [0, 60]\nspeed_mps: [0, 0]\n")
     r = invoke("compare-schedules", v, "--cycles", c, "--candidate", f"alpha=65,schedule={ROOT / 'schedules' / 'hd16t_speed_throttle.yaml'}",
                "--jobs", "2", "--out", tmp_path / "o")

@@ -7,7 +7,7 @@ import pytest
 
 from hdpt.api import run
 from hdpt.compile import compile_run
-from hdpt.errors import SimulationFault, UsageError
+from hdpt.errors import UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.run import simulate
 from tests.conftest import CYCLES, HD16T, VEHICLES, inputs_with, make_cycle, make_vehicle, shipped_case, shipped_run
@@ -115,18 +115,8 @@ def test_more_mass_more_fuel(hd16t_inputs):
     assert run(inputs_with(vehicle=heavy, cycle=cyc), write_log=False).summary["fuel_kg"] > base * 1.1
 
 
-def test_engine_stall_stops_the_run_with_time_and_state(hd16t_inputs):
-    def weak(d):
-        d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
-        d["engine"].pop("accessory_load")  # a 1 N·m governor could not carry it: validation refuses that
-        d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
-
-    with pytest.raises(SimulationFault) as e:
-        run(inputs_with(vehicle=make_vehicle(weak), cycle=make_cycle([0, 60], [0, 0])), write_log=False)
-    assert e.value.kind == "engine_stall"
-    assert 0 < e.value.time_s < 60
-    assert e.value.state["spd_engine_rpm"] < 300
-    assert "t = " in str(e.value) and "spd_engine_rpm=" in str(e.value)
+# an engine stall (a fault with time and state; exit 3 and only a fault log from the command line):
+# tests/integration/test_cli_and_log.py::test_engine_stall_is_a_fault_with_time_and_state
 
 
 def test_lockup_engages_and_audit_still_closes():

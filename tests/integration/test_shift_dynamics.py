@@ -262,19 +262,8 @@ def test_accessories_burn_fuel_at_idle():
 # ----------------------------------------------------------------------------- hostile values of the new keys
 
 
-def test_new_keys_refuse_non_finite_and_impossible_values():
-    from pydantic import ValidationError
-
-    with pytest.raises(ValidationError, match="finite number"):
-        make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["power_on_upshift"].update(pressure_bar=[2.5, 2.5, math.nan, 7.0]))
-    with pytest.raises(ValidationError, match="finite number"):
-        make_vehicle(lambda d: d["driver"].update(throttle_rate_per_s=math.inf))
-    with pytest.raises(ValidationError, match=r"accessories take 318 N·m at idle"):
-        make_vehicle(lambda d: d["engine"]["accessory_load"].update(power_kw=[20.0]))
-    with pytest.raises(ValidationError, match="damping ratio"):
-        make_vehicle(lambda d: d["gearbox"]["clutches"]["CL"].update(piston_damping_n_s_per_m=1265.0))
-    with pytest.raises(ValidationError, match="cannot close clutch"):
-        make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(pressure_bar=[1.0, 1.0, 1.0, 1.0]))
+# hostile values of the new keys (shift profiles, driver rates, accessories, piston damping):
+# tests/integration/test_hostile.py::test_bad_vehicle_values
 
 
 def test_a_shift_that_never_locks_is_a_fault_not_a_silent_run():

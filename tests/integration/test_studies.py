@@ -113,19 +113,8 @@ def test_compare_json_and_definitions(tmp_path):
     assert "a40_derived" in r.output and "fuel saving" in r.output and "drivability" in r.output
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["sweep-alpha", str(HD16T), "--alpha", "5:85:0"], "step must be > 0"),
-    (["sweep-alpha", str(HD16T), "--alpha", "0:90:10"], "strictly between 0 and 90"),
-    (["sweep-alpha", str(HD16T), "--cycles", "ftp75,nosuch"], "unknown cycle 'nosuch'"),
-    (["derive-schedule", str(HD16T), "--alpha", "95", "-o", "x.yaml"], "strictly between 0 and 90"),
-    (["compare-schedules", str(HD16T), "--candidate", "alpha=40"], "schedule= is required"),
-    (["compare-schedules", str(HD16T), "--candidate", "alpha=40,schedule=nosuch"], "unknown schedule 'nosuch'"),
-])
-def test_bad_study_arguments_exit_2(tmp_path, args, msg):
-    r = CliRunner().invoke(main, [*args, "--out" if args[0] != "derive-schedule" else "--plots", str(tmp_path / "o")])
-    assert r.exit_code == 2, r.output
-    assert msg in r.stderr and "Traceback" not in r.output
-    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+# bad study arguments (exit 2, nothing written): tests/integration/test_hostile.py::test_bad_arguments,
+# bad α text: tests/unit/test_study_fit.py::test_bad_alpha_text_is_refused
 
 
 @pytest.mark.slow

@@ -1,11 +1,16 @@
 """Crossing-point finder, line fit and binning on synthetic curves with known answers."""
 
+import re
+
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
+from hdpt.cli import main
 from hdpt.errors import UsageError
 from hdpt.study.fit import bin_by_speed, first_crossing, fit_line
 from hdpt.study.runner import parse_alphas
+from tests.conftest import HD16T
 
 V = np.linspace(0, 60, 121)
 
@@ -63,7 +68,14 @@ def test_parse_alphas(text, alphas):
 
 
 @pytest.mark.parametrize("text, msg", [("5:85:0", "step must be > 0"), ("0:90:10", "strictly between 0 and 90"),
-                                       ("95", "strictly between"), ("a:b", "expected start:stop:step")])
-def test_parse_alphas_errors(text, msg):
-    with pytest.raises(UsageError, match=msg):
+                                       ("95", "strictly between"), ("a:b", "expected start:stop:step"),
+                                       ("5:85:1e-8", "than the limit of 90"), ("-1e308:1e308:1e306", "than the limit of 90"),
+                                       ("5:inf:10", "finite numbers")])
+def test_bad_alpha_text_is_refused(tmp_path, text, msg):
+    with pytest.raises(UsageError, match=re.escape(msg)):  # the parser ...
         parse_alphas(text)
+    r = CliRunner().invoke(main, ["sweep-alpha", str(HD16T), "--alpha", text, "--out", str(tmp_path / "o")])  # ... and the command
+    assert r.exit_code == 2, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert r.stderr.startswith("error: ") and msg in r.stderr and "Traceback" not in r.output
+    assert not (tmp_path / "o").exists()
