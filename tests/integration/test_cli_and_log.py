@@ -4,19 +4,20 @@ import json
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from hdpt.api import run
 from hdpt.cli import main
-from hdpt.errors import Interrupted
+from hdpt.errors import Interrupted, SimulationFault
 from hdpt.sim.layout import LOG
-from tests.conftest import HD16T, ROOT, inputs_with, make_cycle
+from tests.conftest import HD16T, ROOT, Forbidden, inputs_with, make_cycle, make_vehicle, stalling_engine
 
 SHORT = ROOT / "cycles" / "nycc.yaml"  # 598 s
 
@@ -56,58 +57,20 @@ def test_json_option_and_options_reach_the_run(tmp_path):
     assert r.exit_code == 0 and len(list(tmp_path.iterdir())) == 2
 
 
-def _bad_inputs(tmp: Path) -> dict[str, tuple[list, str]]:
-    text = HD16T.read_text()
-    shutil.copytree(ROOT / "cycles", tmp / "cycles")
-    shutil.copytree(ROOT / "schedules", tmp / "schedules")
-    (tmp / "vehicles").mkdir()
-
-    def vehicle(name, new_text):
-        p = tmp / "vehicles" / f"{name}.yaml"
-        p.write_text(new_text)
-        return p
-
-    d = yaml.safe_load(text)
-    d["torque_converter"]["torque_ratio"][10] = 1.5
-    eff = vehicle("eff", yaml.safe_dump(d, sort_keys=False))
-    back = tmp / "back.yaml"
-    back.write_text("schema_version: 1\nname: back\ntime_s: [0, 2, 1]\nspeed_mps: [0, 1, 1]\n")
-    return {
-        "malformed": ([vehicle("m", text.replace("mass_kg: 16000.0", "mass_kg: [1"))], "malformed YAML"),
-        "unknown key": ([vehicle("u", text.replace("mass_kg: 16000.0", "mass_kg: 16000.0\n  colour: red"))], "body.colour: unknown key"),
-        "missing key": ([vehicle("k", text.replace("  mass_kg: 16000.0\n", ""))], "body.mass_kg: missing required key"),
-        "wrong type": ([vehicle("t", text.replace("mass_kg: 16000.0", "mass_kg: heavy"))], "body.mass_kg: Input should be a valid number"),
-        "out of range": ([vehicle("r", text.replace("mass_kg: 16000.0", "mass_kg: 1.0e9"))], "body.mass_kg: Input should be less than"),
-        "non-monotone": ([vehicle("n", text.replace("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"))], "strictly increasing"),
-        "efficiency": ([eff], "efficiency K·i = 1.2000 exceeds 1"),
-        "time backwards": ([HD16T, "--cycle", back], "time runs backwards"),
-        "no such file": ([tmp / "nope.yaml"], "file does not exist"),
-        "unknown stem": ([HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
-    }
+# Bad input files (exit 2, the file, key and line named, nothing written): tests/unit/test_spec.py
 
 
-@pytest.mark.parametrize("case", ["malformed", "unknown key", "missing key", "wrong type", "out of range", "non-monotone",
-                                  "efficiency", "time backwards", "no such file", "unknown stem"])
-def test_bad_input_exits_2_with_message_and_no_files(tmp_path, case):
-    args, msg = _bad_inputs(tmp_path)[case]
-    out = tmp_path / "out"
-    r = CliRunner().invoke(main, ["run", *map(str, args), "--out", str(out)])
-    assert r.exit_code == 2, r.output
-    assert msg in r.stderr
-    assert r.stderr.startswith("error: ")
-    assert "Traceback" not in r.output
-    if case not in ("no such file", "unknown stem", "time backwards"):
-        assert f"{args[0]}:" in r.stderr  # names the file ...
-        if case not in ("missing key",):
-            assert any(ch.isdigit() for ch in r.stderr.split(":")[1])  # ... and the line
-    assert not out.exists() or not any(out.iterdir())
-
-
-def test_fault_exits_3_and_keeps_only_a_fault_log(tmp_path):
+def test_engine_stall_is_a_fault_with_time_and_state(tmp_path):
+    # the API: a SimulationFault that says when, and the state then
+    with pytest.raises(SimulationFault) as e:
+        run(inputs_with(vehicle=make_vehicle(stalling_engine), cycle=make_cycle([0, 60], [0, 0])), write_log=False)
+    assert e.value.kind == "engine_stall"
+    assert 0 < e.value.time_s < 60
+    assert e.value.state["spd_engine_rpm"] < 300
+    assert "t = " in str(e.value) and "spd_engine_rpm=" in str(e.value)
+    # the command line: exit 3, the fault on stderr, and only the log up to the fault is kept
     d = yaml.safe_load(HD16T.read_text())
-    d["engine_controller"]["idle_governor"] = {"kp_nm_per_rpm": 0.0, "ki_nm_per_rpm_s": 0.0, "max_torque_nm": 1.0}
-    d["engine"].pop("accessory_load")  # a 1 N·m governor could not carry it: validation refuses that
-    d["torque_converter"]["input_torque_at_reference_nm"] = [x * 5 for x in d["torque_converter"]["input_torque_at_reference_nm"]]
+    stalling_engine(d)
     (tmp_path / "vehicles").mkdir()
     p = tmp_path / "vehicles" / "weak.yaml"
     p.write_text(yaml.safe_dump(d, sort_keys=False))
@@ -169,6 +132,70 @@ def test_mcap_round_trip(tmp_path):
     assert "schedule.json" in attachments
 
 
+def _mcap_contents(path: Path) -> dict:
+    """Everything a reader sees in an MCAP file, read twice: through the summary and indexes (the
+    seeking reader) and record by record with every CRC checked (the streaming reader)."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        channels = {c.id: (c.topic, c.message_encoding, summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].data)
+                    for c in summary.channels.values()}
+        messages = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, _, m in reader.iter_messages(log_time_order=False)]
+        indexed = [(channels[m.channel_id][0], m.log_time, m.data) for _, _, m in reader.iter_messages()]  # through the indexes, in time order
+        st = summary.statistics
+        stats = (st.message_count, st.message_start_time, st.message_end_time, st.channel_count, st.schema_count,
+                 {channels[cid][0]: n for cid, n in st.channel_message_counts.items()})
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: (a.media_type, a.log_time, a.data) for a in reader.iter_attachments()}
+        n_chunks = len(summary.chunk_indexes)
+    with path.open("rb") as fh:
+        streamed = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, _, m in NonSeekingReader(fh, validate_crcs=True).iter_messages()]
+    return {"channels": sorted(channels.values()), "messages": messages, "indexed": indexed, "streamed": streamed,
+            "stats": stats, "meta": meta, "attachments": attachments, "n_chunks": n_chunks}
+
+
+def test_mcap_fallback_writer_writes_what_the_fast_path_writes(tmp_path, monkeypatch):
+    """FastWriter.add_records appends pre-encoded records to the mcap writer's private chunk builder;
+    without those internals (another mcap version) it falls back to add_message per message. Both
+    must give the same file contents. The wall clock is fixed so the two runs' log times agree."""
+    import types
+
+    import hdpt.api
+    import hdpt.io.mcap_log as ml
+
+    monkeypatch.setattr(hdpt.api, "time", types.SimpleNamespace(time_ns=lambda: 1_700_000_000_123_456_789,
+                                                                perf_counter=time.perf_counter))
+    # 250 s: three kernel segments (three blocks of rows with events among them), many zstd chunks
+    cyc = make_cycle([0, 30, 120, 150, 200, 250], [0, 12, 12, 4, 15, 0], name="short")
+    fast = run(inputs_with(cycle=cyc), out_dir=tmp_path / "fast", log_rate_hz=50)
+    calls = {"add_message": 0}
+    real_add_message = ml.FastWriter.add_message
+
+    def counting_add_message(self, *a, **k):
+        calls["add_message"] += 1
+        return real_add_message(self, *a, **k)
+
+    monkeypatch.setattr(ml.FastWriter, "_internals", lambda self: (None, None))  # the mcap internals are gone
+    monkeypatch.setattr(ml.FastWriter, "add_message", counting_add_message)
+    slow = run(inputs_with(cycle=cyc), out_dir=tmp_path / "fallback", log_rate_hz=50)
+    a, b = _mcap_contents(fast.mcap_path), _mcap_contents(slow.mcap_path)
+    n_rows = 250 * 50  # 50 Hz for 250 s
+    assert a["stats"][0] == (len(a["stats"][5]) - 1) * n_rows + a["stats"][5]["/events"] and a["n_chunks"] > 3  # the fast path is the reference
+    assert calls["add_message"] == b["stats"][0]  # every message went through add_message: the fallback ran
+    assert len(b["messages"]) == len(a["messages"]) == a["stats"][0]
+    for key in ("channels", "stats", "meta", "attachments"):
+        assert b[key] == a[key], key
+    for key in ("messages", "indexed", "streamed"):
+        assert len(b[key]) == len(a[key]), key
+        diff = next((i for i, (x, y) in enumerate(zip(a[key], b[key])) if x != y), None)
+        if diff is not None:
+            x, y = b[key][diff], a[key][diff]
+            pytest.fail(f"{key}[{diff}]: fallback {x[:-1]} {x[-1][-40:]!r} != fast path {y[:-1]} {y[-1][-40:]!r}")
+    assert b["n_chunks"] > 3
+
+
 @pytest.mark.skipif(shutil.which("node") is None or not os.environ.get("HDPT_MCAP_CHECK"), reason="set HDPT_MCAP_CHECK to the checker folder")
 def test_independent_checker_accepts_the_log(tmp_path):
     import subprocess
@@ -199,38 +226,52 @@ def test_interrupt_reports_progress_through_the_cli(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, monkeypatch):
+def test_the_guards_see_a_run(tmp_path, forbid):
+    """The "... before simulating" tests below forbid hdpt.api.simulate: it must be what a run calls."""
     import hdpt.api
 
-    # patched where it is called (hdpt.api holds its own reference to simulate)
-    monkeypatch.setattr(hdpt.api, "simulate", lambda *a, **k: pytest.fail("simulated although the output is unusable"))
+    started = forbid(hdpt.api, "simulate")  # hdpt.api holds its own reference to simulate
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--out", str(tmp_path)])
+    assert len(started) == 1 and isinstance(r.exception, Forbidden), r.output
+
+
+def test_output_dir_that_cannot_be_created_fails_before_simulating(tmp_path, forbid):
+    import hdpt.api
+
+    started = forbid(hdpt.api, "simulate")
     (tmp_path / "file").write_text("x")
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "file" / "sub")])
     assert r.exit_code == 2 and "cannot create output directory" in r.stderr
+    assert not started
 
 
-def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch):
-
+def test_unwritable_output_dir_fails_before_simulating(tmp_path, monkeypatch, forbid):
+    import hdpt.api
     import hdpt.io.atomic as atomic
 
     def deny(*a, **k):
         raise PermissionError(13, "Permission denied")
 
+    started = forbid(hdpt.api, "simulate")
     monkeypatch.setattr(atomic.tempfile, "mkstemp", deny)
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path / "ro")])
     assert r.exit_code == 2 and "is not writable: Permission denied" in r.stderr
+    assert not started
 
 
-def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch):
+def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch, forbid):
     import collections
 
+    import hdpt.api
     import hdpt.io.atomic as atomic
 
+    started = forbid(hdpt.api, "simulate")
     usage = collections.namedtuple("usage", "total used free")
     monkeypatch.setattr(atomic.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 5_000_000, 5_000_000))
     r = CliRunner().invoke(main, ["run", str(HD16T), "--out", str(tmp_path)])
     assert r.exit_code == 2 and re.search(r"5 MB free; this run needs about \d+ MB", r.stderr)
     assert list(tmp_path.iterdir()) == []
+    assert not started
 
 
 def test_disk_full_while_writing_leaves_no_files(tmp_path, monkeypatch):

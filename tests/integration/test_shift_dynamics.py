@@ -18,7 +18,7 @@ from hdpt.sim import kernel as K
 from hdpt.sim.layout import A_NEG_MIN0, A_NEG_N0, LOG, LOGC, LS_CONV, LS_GEAR, A
 from hdpt.sim.run import simulate
 from hdpt.summary import shift_records
-from tests.conftest import HD16T, inputs_with, make_cycle, make_vehicle
+from tests.conftest import HD16T, assert_approx, inputs_with, make_cycle, make_vehicle, shipped_run
 
 RPM = math.pi / 30
 MPH = 0.44704
@@ -57,6 +57,7 @@ def ftp():
     return Log1kHz()
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_every_piston_fills_and_returns_over_many_steps(ftp):
     t = ftp[LOG.time_s]
     stroke = ftp.compiled.params.gb.cl[0, 4]
@@ -76,6 +77,7 @@ def test_every_piston_fills_and_returns_over_many_steps(ftp):
     assert min(returns) >= 0.1 and max(returns) <= 0.3
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
     t, gear, tgt = ftp[LOG.time_s], ftp[LOG.gear], ftp[LOG.gear_target]
     starts = np.flatnonzero((tgt[1:] != gear[1:]) & (tgt[:-1] == gear[:-1])) + 1
@@ -88,6 +90,7 @@ def test_no_shift_is_shorter_than_0_3_s_and_durations_match_the_log(ftp):
     assert {"power_on_upshift", "coast_downshift"} <= types
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_brake_does_not_chatter_and_tracking_holds(ftp):
     brake_on = ftp[LOG.pedal_brake_frac] > 0
     toggles = int(np.sum(brake_on[1:] != brake_on[:-1]))
@@ -103,6 +106,7 @@ def test_brake_does_not_chatter_and_tracking_holds(ftp):
     assert ftp.result.acc[A.viol_s] == 0.0
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_coast_downshifts_change_the_acceleration_by_under_1_mps2(ftp):
     t = ftp[LOG.time_s]
     a = np.convolve(ftp[LOG.acc_vehicle_mps2], np.ones(100) / 100, mode="same")  # 100 ms mean of the logged acceleration
@@ -115,6 +119,7 @@ def test_coast_downshifts_change_the_acceleration_by_under_1_mps2(ftp):
         assert np.max(np.abs(a[i0:i1] - before)) < 1.0, r
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_shift_quality_within_published_ranges(ftp):
     # heavy-duty AT shift times of 0.3–1.5 s; jerk under about 12 m/s³ (a reference driver's target, README)
     for r in ftp.shifts:
@@ -126,6 +131,7 @@ def test_shift_quality_within_published_ranges(ftp):
     assert q.acc[A.handovers] > 0
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_fuel_recomputed_from_the_map(ftp):
     fm = ftp.inputs.vehicle.engine.fuel_map
     grid = np.asarray(fm.fuel_g_per_s) / 1000.0
@@ -140,28 +146,30 @@ def test_fuel_recomputed_from_the_map(ftp):
     neg = ~pos
     q[neg] = zero[neg] * np.clip((tq[neg] - mot[neg]) / -mot[neg], 0.0, 1.0)  # motoring → 0 N·m, linear
     q[ftp[LOG.fuel_cut] == 1] = 0.0
-    assert ftp[LOG.fuel_rate_kgps] == pytest.approx(q, rel=1e-9, abs=1e-12)
+    assert_approx(ftp[LOG.fuel_rate_kgps], q, rel=1e-9, abs=1e-12)
     assert np.sum(q) * 1e-3 == pytest.approx(ftp.result.acc[A.fuel_kg], rel=1e-9)
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_road_loads_recomputed_from_the_speed(ftp):
     b = ftp.inputs.vehicle.body
     v = ftp[LOG.spd_vehicle_mps]
     th = np.arctan(ftp[LOG.grade_frac])
     f_roll = b.mass_kg * b.gravity_mps2 * b.rolling_resistance_coefficient * np.cos(th)
     f_aero = 0.5 * b.air_density_kg_per_m3 * b.drag_area_m2 * v * np.abs(v)
-    assert ftp[LOG.frc_rolling_n] == pytest.approx(f_roll, rel=1e-12)
-    assert ftp[LOG.frc_aero_n] == pytest.approx(f_aero, rel=1e-12)
+    assert_approx(ftp[LOG.frc_rolling_n], f_roll, rel=1e-12)
+    assert_approx(ftp[LOG.frc_aero_n], f_aero, rel=1e-12)
     # energies from the logged speed against the audit (left-point vs mid-step speeds: 0.1 %)
-    audit = run(ftp.inputs, write_log=False).summary["energy_audit"]
+    audit = shipped_run(HD16T).summary["energy_audit"]
     assert np.sum(f_aero * v) * 1e-3 == pytest.approx(audit["aero_drag_j"], rel=1e-3)
     moving = v > 0
     assert np.sum(f_roll[moving] * v[moving]) * 1e-3 == pytest.approx(audit["rolling_resistance_j"], rel=2e-3)
     aux = ftp.inputs.vehicle.engine.accessory_load.power_kw[0] * 1000.0
-    assert ftp[LOG.pwr_accessory_w] == pytest.approx(aux, rel=1e-12)
+    assert_approx(ftp[LOG.pwr_accessory_w], aux, rel=1e-12)
     assert audit["accessory_j"] == pytest.approx(aux * 1874.0, rel=1e-3)
 
 
+@pytest.mark.slow  # the 1 kHz FTP-75 log (module fixture)
 def test_converter_law_at_logged_samples(ftp):
     tc = ftp.inputs.vehicle.torque_converter
     w_p, w_t = ftp[LOG.spd_engine_radps], ftp[LOG.spd_turbine_radps]
@@ -170,8 +178,8 @@ def test_converter_law_at_logged_samples(ftp):
     c = np.interp(i[m], tc.speed_ratio, tc.input_torque_at_reference_nm) / (tc.reference_speed_rpm * RPM) ** 2
     k = np.interp(i[m], tc.speed_ratio, tc.torque_ratio)
     t_p = c * w_p[m] ** 2
-    assert ftp[LOG.trq_pump_nm][m] == pytest.approx(t_p, rel=1e-9, abs=1e-9)
-    assert ftp[LOG.trq_turbine_nm][m] == pytest.approx(k * t_p, rel=1e-9, abs=1e-9)
+    assert_approx(ftp[LOG.trq_pump_nm][m], t_p, rel=1e-9, abs=1e-9)
+    assert_approx(ftp[LOG.trq_turbine_nm][m], k * t_p, rel=1e-9, abs=1e-9)
     loss = ftp[LOG.trq_pump_nm][m] * w_p[m] - ftp[LOG.trq_turbine_nm][m] * w_t[m]
     assert loss.min() >= -1e-6  # the converter never gives out more than it takes in
 
@@ -257,19 +265,8 @@ def test_accessories_burn_fuel_at_idle():
 # ----------------------------------------------------------------------------- hostile values of the new keys
 
 
-def test_new_keys_refuse_non_finite_and_impossible_values():
-    from pydantic import ValidationError
-
-    with pytest.raises(ValidationError, match="finite number"):
-        make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["power_on_upshift"].update(pressure_bar=[2.5, 2.5, math.nan, 7.0]))
-    with pytest.raises(ValidationError, match="finite number"):
-        make_vehicle(lambda d: d["driver"].update(throttle_rate_per_s=math.inf))
-    with pytest.raises(ValidationError, match=r"accessories take 318 N·m at idle"):
-        make_vehicle(lambda d: d["engine"]["accessory_load"].update(power_kw=[20.0]))
-    with pytest.raises(ValidationError, match="damping ratio"):
-        make_vehicle(lambda d: d["gearbox"]["clutches"]["CL"].update(piston_damping_n_s_per_m=1265.0))
-    with pytest.raises(ValidationError, match="cannot close clutch"):
-        make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(pressure_bar=[1.0, 1.0, 1.0, 1.0]))
+# hostile values of the new keys (shift profiles, driver rates, accessories, piston damping):
+# tests/integration/test_hostile.py::test_bad_vehicle_values
 
 
 def test_a_shift_that_never_locks_is_a_fault_not_a_silent_run():
@@ -288,9 +285,9 @@ def test_standing_still_gives_no_per_distance_figures():
     assert s["fuel_l_per_100km"] is None and s["mpg_us"] is None and "no per-distance" in s["per_distance_note"]
 
 
-def test_pedal_activity_does_not_scale_with_the_step(hd16t_inputs):
-    fine = run(hd16t_inputs, dt_s=5e-4, write_log=False).summary["driver"]
-    coarse = run(hd16t_inputs, dt_s=2e-3, write_log=False).summary["driver"]
+def test_pedal_activity_does_not_scale_with_the_step():
+    fine = shipped_run(HD16T, dt_s=5e-4).summary["driver"]
+    coarse = shipped_run(HD16T, dt_s=2e-3).summary["driver"]
     assert fine["brake_toggles"] <= 500 and coarse["brake_toggles"] <= 500
     assert abs(fine["brake_toggles"] - coarse["brake_toggles"]) <= 0.1 * coarse["brake_toggles"]
     assert abs(fine["pedal_handovers"] - coarse["pedal_handovers"]) <= 0.1 * coarse["pedal_handovers"]
