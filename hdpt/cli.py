@@ -153,6 +153,8 @@ def _study_options(f):
 def _jobs_log(f):
     f = click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations (default: all cores).")(f)
     f = click.option("--log", "write_logs", is_flag=True, help="Also write each run's MCAP log into --out/logs.")(f)
+    f = click.option("--stepping", type=click.Choice(["fixed", "adaptive"]), default="fixed", show_default=True,
+                     help="The runs' stepping (README, Adaptive stepping); the derivation's ramps always use the fixed step.")(f)
     return f
 
 
@@ -218,7 +220,8 @@ def _print_table(headers, rows):
 @click.option("--out", "out_dir", default="studies/sweep", show_default=True, help="Output folder.")
 @_study_options
 @_jobs_log
-def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs):
+def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs,
+                stepping):
     """For each α derive its schedule and drive each cycle (the paper's Figure 17)."""
     from pathlib import Path
 
@@ -235,7 +238,7 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
     bar = Progress("sweep-alpha", delay_s=0.5, unit="tasks")
     try:
         res = runner.sweep(vpath, cycles, alphas, s, jobs=jobs or runner.default_jobs(),
-                           log_dir=out / "logs" if write_logs else None, progress=bar)
+                           log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
     finally:
         bar.close()
     atomic.write_json(out / "sweep.json", res)
@@ -268,7 +271,7 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
 @_study_options
 @_jobs_log
 def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph,
-                      min_upshift_mph, jobs, write_logs):
+                      min_upshift_mph, jobs, write_logs, stepping):
     """Compare configurations (α × schedule) against a baseline (the paper's Table 3)."""
     from pathlib import Path
 
@@ -290,7 +293,7 @@ def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_
     bar = Progress("compare-schedules", delay_s=0.5, unit="runs")
     try:
         res = runner.compare(vpath, cycles, base, cands, s, jobs=jobs or runner.default_jobs(),
-                             log_dir=out / "logs" if write_logs else None, progress=bar)
+                             log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
     finally:
         bar.close()
     atomic.write_json(out / "compare.json", res)

@@ -98,18 +98,19 @@ def _shipped_inputs(vehicle: Path, cycle: Path | None, schedule: Path | None) ->
 
 
 @functools.lru_cache(maxsize=None)
-def _shipped_run(vehicle: Path, cycle: Path, schedule: Path, alpha_deg: float | None, dt_s: float) -> RunOutput:
-    return run(_shipped_inputs(vehicle, cycle, schedule), alpha_deg=alpha_deg, dt_s=dt_s, write_log=False)
+def _shipped_run(vehicle: Path, cycle: Path, schedule: Path, alpha_deg: float | None, dt_s: float, stepping: str) -> RunOutput:
+    return run(_shipped_inputs(vehicle, cycle, schedule), alpha_deg=alpha_deg, dt_s=dt_s, write_log=False, stepping=stepping)
 
 
 def shipped_run(vehicle: Path = HD16T, cycle: Path | None = None, schedule: Path | None = None, *,
-                alpha_deg: float | None = None, dt_s: float = 1e-3) -> RunOutput:
+                alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed") -> RunOutput:
     """``run(load_inputs(vehicle, cycle, schedule), alpha_deg=..., dt_s=..., write_log=False)`` of files on
     disk, simulated once per test process: the golden tests, the energy audit and the physics tests
     ask for the same runs. The cycle and schedule default to the vehicle's. Each call gets its own
     copy of the summary; the SimResult is shared and must not be changed."""
     inputs = _shipped_inputs(vehicle, cycle, schedule)
-    out = _shipped_run(inputs.vehicle_path.resolve(), inputs.cycle_path.resolve(), inputs.schedule_path.resolve(), alpha_deg, dt_s)
+    out = _shipped_run(inputs.vehicle_path.resolve(), inputs.cycle_path.resolve(), inputs.schedule_path.resolve(), alpha_deg, dt_s,
+                       stepping)
     return dataclasses.replace(out, summary=copy.deepcopy(out.summary))
 
 

@@ -211,8 +211,12 @@ def phase_driver(P, x, s, acc, w, t, dt):
 
 
 @inlined
-def phase_engine_control(P, x, s, w, dt):
-    """2. Engine control: curves, throttle table and idle governor, fuel. Returns (T_e, T_mot, τ, T_aux, governing)."""
+def phase_engine_control(P, x, s, w, dt, coarse):
+    """2. Engine control: curves, throttle table and idle governor, fuel. Returns (T_e, T_mot, τ, T_aux, governing).
+
+    On a long step T_e is the mean over the step of the lagged torque (eq 29 solved exactly for the
+    step's command), which drives the engine and burns the fuel; on a fine step, its present value.
+    """
     eng = P.eng
     w_e = x[X.spd_engine]
     t_full, t_mot, tau, p_aux, s[S.h_eng] = curves(eng.spd_axis_radps, eng.trq_full_nm, eng.trq_motor_nm, eng.tau_s,
@@ -222,6 +226,11 @@ def phase_engine_control(P, x, s, w, dt):
     # eq 29's lag models boost build-up; the idle governor's small torque needs no boost, so it
     # acts at once [extension, MODEL.md §2]: the actual torque never falls below it
     t_e = x[X.trq_engine]
+    if coarse and (t_cmd > t_e or eng.lag_on_decrease == 1):
+        r = tau / dt
+        t_e = t_cmd + (t_e - t_cmd) * r * (1.0 - math.exp(-1.0 / r))
+    elif coarse:
+        t_e = t_cmd  # an immediate decrease
     governing = t_gov > 0.0 and t_e < t_gov
     if governing:
         t_e = t_gov
@@ -552,11 +561,12 @@ def phase_engine(P, x, s, dt, coarse, locked_up, w_t_new, w_e_implicit, t_e, t_c
         w_e_new = w_e_implicit
     else:
         w_e_new = w_e + (t_e - t_p - t_aux) / je * dt
-    if coarse:
-        if t_cmd < t_e and eng.lag_on_decrease == 0:
+    if coarse:  # from the torque at the step's start (``t_e`` is the step's mean, phase 2)
+        t_start = x[X.trq_engine]
+        if t_cmd < t_start and eng.lag_on_decrease == 0:
             t_e_new = t_cmd
         else:
-            t_e_new = t_e + (t_cmd - t_e) * (1.0 - math.exp(-dt / tau))
+            t_e_new = t_start + (t_cmd - t_start) * (1.0 - math.exp(-dt / tau))
     else:
         t_e_new = torque_step(t_e, t_cmd, tau, dt, eng.lag_on_decrease)
     if t_e_new > t_full:
@@ -638,7 +648,11 @@ def phase_accumulate(P, x, s, acc, w, ev, t, dt, k_filt, gear, locked_up, t_p, t
     p_conv = 0.0
     if not locked_up:
         p_conv = t_p * w_e_mid - t_t * w_t_mid
-        check_loss(acc, LS_CONV, t_p * w_e - t_t * w_t, abs(t_p * w_e) + abs(t_t * w_t))
+        # the sign is the converter law's at the step's start (on a long step ``t_p`` and ``t_t`` are the
+        # loads the step actually applied, which the bookkeeping needs; on a fine step they are the same)
+        tp0 = w[LOG.trq_pump_nm]
+        tt0 = w[LOG.trq_turbine_nm]
+        check_loss(acc, LS_CONV, tp0 * w_e - tt0 * w_t, abs(tp0 * w_e) + abs(tt0 * w_t))
     w[LOG.pwr_converter_loss_w] = p_conv
     acc[A.e_converter] += p_conv * dt
     p_stage_in = t_stage * ratio_used * w_out  # ratio stage: input power at the clutch's driven side
@@ -773,10 +787,35 @@ def steps_to_take(P, x, s, w, k, k1, t):
                 return 1
         elif pos > 0.0:  # still returning
             return 1
+    if shift_ahead(P, x, s, w, m * P.dt_s):
+        return 1
     n = m - k % m
     if n > k1 - k:
         n = k1 - k
     return n
+
+
+@inlined
+def shift_ahead(P, x, s, w, horizon_s):
+    """Would the shift controller command a shift within ``horizon_s``? Asked with the speeds
+    extrapolated by the last step's acceleration, so that a shift starts on the fine step where its
+    line is crossed rather than up to one long step late."""
+    sch = P.sch
+    gb = P.gb
+    eng = P.eng
+    veh = P.veh
+    v = x[X.spd_vehicle]
+    v_p = v + 1.5 * w[LOG.acc_vehicle_mps2] * horizon_s
+    if v_p < 0.0:
+        v_p = 0.0
+    scale = v_p / v if v > 0.1 else 1.0
+    gear = s[S.gear]
+    w_out = v_p * veh.final_ratio / veh.wheel_radius_m
+    tgt = target_gear(sch, sch.up_radps, sch.down_radps, sch.line_pedal, sch.line_up_mps, sch.line_down_mps, sch.line_len,
+                      gear, v_p, x[X.pedal_throttle], x[X.spd_turbine] * scale, x[X.spd_engine] * scale, x[X.time_in_gear] + horizon_s,
+                      w_out, gb.ratio, gb.efficiency, eng.spd_axis_radps, eng.trq_full_nm,
+                      veh.final_ratio * veh.final_eff / veh.wheel_radius_m, w[LOG.frc_grade_n] + w[LOG.frc_rolling_n] + w[LOG.frc_aero_n])
+    return tgt != gear
 
 
 @inlined
@@ -822,7 +861,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
         gear = s[S.gear]
         w[LOG.step_s] = dt
         sin_th, cos_th = phase_driver(P, x, s, acc, w, t, dt)
-        t_e, t_mot, tau, t_aux, governing = phase_engine_control(P, x, s, w, dt)
+        t_e, t_mot, tau, t_aux, governing = phase_engine_control(P, x, s, w, dt, coarse)
         phase_converter(P, x, s, w)
         f_grade, f_roll, f_aero, f_brake = phase_road_load(P, x, s, w, sin_th, cos_th)
         lockup_before = s[S.lockup]

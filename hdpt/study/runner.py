@@ -252,14 +252,15 @@ def _derived(vehicle_path: str, alpha: float, settings: DeriveSettings) -> Sched
 
 def _run_task(args):
     """Simulate one (vehicle, cycle, α, schedule) — the schedule given, or derived for α."""
-    vehicle_path, cycle_path, alpha, schedule_ref, settings, log_dir, name = args
+    vehicle_path, cycle_path, alpha, schedule_ref, settings, log_dir, name, stepping = args
     veh = _load("vehicle", vehicle_path)
     sched = _derived(vehicle_path, alpha, settings) if schedule_ref == "derived" else _load("schedule", schedule_ref)
     cyc = _load("cycle", cycle_path)
     sched_path = Path(schedule_ref) if schedule_ref != "derived" else cache_dir() / f"derived α={alpha:g}"
     inputs = RunInputs(veh, cyc, sched, Path(vehicle_path), Path(cycle_path), sched_path)
     try:
-        out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None)
+        out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None,
+                  stepping=stepping)
     except SimulationFault as f:  # say which run of the study it was
         raise SimulationFault(f.kind, f.time_s, f.state, f"{f.detail} [run {veh.name} / {cyc.name} / {sched.name}, α = {alpha:g}°]") from None
     return {k: out.summary[k] for k in SUMMARY_KEYS} | out.summary["drivability"] | {"schedule": sched.name}
@@ -274,7 +275,7 @@ def _derive_task(args):
 # ----------------------------------------------------------------------------- sweep-alpha
 
 def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings: DeriveSettings, *, jobs: int = 1,
-          log_dir: Path | None = None, progress: Progress | None = None) -> dict:
+          log_dir: Path | None = None, progress: Progress | None = None, stepping: str = "fixed") -> dict:
     vehicle_path = Path(vehicle_path)
     veh = load_vehicle(vehicle_path)
     cyc_names = [load_cycle(c).name for c in cycles]
@@ -289,9 +290,10 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in alphas], jobs, tick)
     done[0] = len(alphas)
     tasks = [(str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None,
-              f"{veh.name}-{n}-a{a:g}_derived") for a in alphas for c, n in zip(cycles, cyc_names)]
+              f"{veh.name}-{n}-a{a:g}_derived", stepping) for a in alphas for c, n in zip(cycles, cyc_names)]
     results = pool_map(_run_task, tasks, jobs, tick)
-    out: dict[str, Any] = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "alpha_deg": alphas, "cycles": {}}
+    out: dict[str, Any] = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "stepping": stepping,
+                           "alpha_deg": alphas, "cycles": {}}
     for ci, name in enumerate(cyc_names):
         rows = [results[ai * len(cycles) + ci] for ai in range(len(alphas))]
         fuel = [r["fuel_kg"] for r in rows]
@@ -320,7 +322,7 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
 # ----------------------------------------------------------------------------- compare-schedules
 
 def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates: list[Config], settings: DeriveSettings, *,
-            jobs: int = 1, log_dir: Path | None = None, progress: Progress | None = None) -> dict:
+            jobs: int = 1, log_dir: Path | None = None, progress: Progress | None = None, stepping: str = "fixed") -> dict:
     vehicle_path = Path(vehicle_path)
     veh = load_vehicle(vehicle_path)
     cyc_names = [load_cycle(c).name for c in cycles]
@@ -328,12 +330,13 @@ def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates
     derived_alphas = sorted({c.alpha_deg for c in configs if c.schedule == "derived"})
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in derived_alphas], jobs)
     tasks = [(str(vehicle_path), str(c), cfg.alpha_deg, cfg.schedule, settings, str(log_dir) if log_dir else None,
-              f"{veh.name}-{n}-{cfg.name}") for cfg in configs for c, n in zip(cycles, cyc_names)]
+              f"{veh.name}-{n}-{cfg.name}", stepping) for cfg in configs for c, n in zip(cycles, cyc_names)]
     results = pool_map(_run_task, tasks, jobs, progress)
     by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
     base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
     out: dict[str, Any] = {
         "vehicle": veh.name,
+        "stepping": stepping,
         "baseline": {"name": baseline.name, "alpha_deg": baseline.alpha_deg, "schedule": _sched_label(baseline),
                      "cycles": {n: {k: base_rows[n][k] for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count",
                                                                   "speed_error_rms_mps", "trace_violation_s", *DRIVABILITY_KEYS)}

@@ -25,6 +25,8 @@ KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "target_distance_km", "shi
 ENERGY_ABS_J = 1e-3  # energy terms near zero (grade on flat cycles, the residual) compared absolutely
 
 CASES = [(v, c, s) for v in VEHICLES for c in CYCLES for s in SCHEDULES]
+# adaptive stepping (its results differ from the fixed step's by design): each vehicle with its own schedule
+ADAPTIVE_CASES = [(v, c) for v in VEHICLES for c in CYCLES]
 
 
 def _select(summary: dict) -> dict:
@@ -40,6 +42,8 @@ def _close(a, b, path=""):
         assert set(a) == set(b), f"{path}: keys differ"
         for k in a:
             _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, str):
+        assert a == b, f"{path}: {a!r} != golden {b!r}"
     elif isinstance(a, int) and not isinstance(a, bool):
         assert a == b, f"{path}: {a} != {b}"
     else:
@@ -60,6 +64,18 @@ def test_golden_summary(vehicle, cycle, schedule):
     _close(got, json.loads(path.read_text()))
 
 
+@pytest.mark.parametrize("vehicle, cycle", [shipped_case(*case) for case in ADAPTIVE_CASES])
+def test_golden_summary_adaptive(vehicle, cycle):
+    out = shipped_run(vehicle, cycle, stepping="adaptive")
+    got = _select(out.summary) | {"stepping": out.summary["stepping"]}
+    path = GOLDEN / f"{vehicle.stem}-{cycle.stem}-adaptive.json"
+    if UPDATE:
+        path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+        return
+    assert path.exists(), f"no golden file {path.name}: run with HDPT_UPDATE_GOLDEN=1 and add a CHANGELOG entry"
+    _close(got, json.loads(path.read_text()))
+
+
 def test_no_stale_golden_files():
-    expected = {f"{v.stem}-{c.stem}-{s.stem}.json" for v, c, s in CASES}
+    expected = {f"{v.stem}-{c.stem}-{s.stem}.json" for v, c, s in CASES} | {f"{v.stem}-{c.stem}-adaptive.json" for v, c in ADAPTIVE_CASES}
     assert {p.name for p in GOLDEN.glob("*.json")} <= expected
