@@ -50,7 +50,7 @@ def test_engine_control_follows_the_throttle_table_and_the_fuel_map():
     x[X.spd_engine] = eng.fm_spd_radps[i]
     x[X.trq_engine] = eng.fm_trq_nm[j]
     x[X.pedal_throttle] = 0.5
-    t_e, t_mot, tau, t_aux, governing = K.phase_engine_control(P, x, s, w, 1e-3)
+    t_e, t_mot, tau, t_aux, governing = K.phase_engine_control(P, x, s, w, 1e-3, False)
     w_e = eng.fm_spd_radps[i]
     t_full = np.interp(w_e, eng.spd_axis_radps, eng.trq_full_nm)
     t_req = ctl.tan_alpha_nms * (ctl.spd_idle_radps + (ctl.spd_max_radps - ctl.spd_idle_radps) * 0.5 - w_e)  # eq 26
@@ -58,6 +58,14 @@ def test_engine_control_follows_the_throttle_table_and_the_fuel_map():
     assert w[LOG.fuel_rate_kgps] == pytest.approx(eng.fm_fuel_kgps[i, j], rel=1e-12)
     assert t_aux == pytest.approx(np.interp(w_e, eng.spd_axis_radps, eng.aux_pwr_w) / w_e, rel=1e-12)
     assert not governing and t_e == eng.fm_trq_nm[j]
+    # a long step: the torque that acts is the mean of eq 29's exponential approach over the step
+    t_cmd = w[LOG.trq_command_nm]
+    t_mean, *_ = K.phase_engine_control(P, x, s, w, 0.05, True)
+    if t_cmd > eng.fm_trq_nm[j]:
+        r = tau / 0.05
+        assert t_mean == pytest.approx(t_cmd + (eng.fm_trq_nm[j] - t_cmd) * r * (1 - math.exp(-1 / r)), rel=1e-12)
+    else:
+        assert t_mean == pytest.approx(t_cmd, rel=1e-12)  # decreases are immediate
 
 
 def test_converter_torques_are_the_table_law_and_zero_when_locked_up():
@@ -143,6 +151,7 @@ def test_engine_speed_explicit_on_fine_steps_and_backward_euler_on_long_ones():
     c, P, x, s, acc, w, ev = setup()
     eng, tc = P.eng, P.tc
     x[X.spd_engine], x[X.spd_turbine] = 120.0, 30.0
+    x[X.trq_engine] = 500.0
     w_e_new, t_e_new = K.phase_engine(P, x, s, 1e-3, False, False, 30.0, 0.0, 500.0, 600.0, 400.0, -50.0, 0.2, 20.0, 2000.0)
     assert w_e_new == pytest.approx(120.0 + (500.0 - 400.0 - 20.0) / eng.inertia_kgm2 * 1e-3, rel=1e-12)
     assert t_e_new == pytest.approx(500.0 + (600.0 - 500.0) * 1e-3 / 0.2, rel=1e-12)  # eq 29, one Euler step
