@@ -16,9 +16,6 @@ repos:
         language: system
         types_or: [python, pyi]
         require_serial: true
-        # manual until the hand-wrapped code is formatted in one commit
-        # (run it with: pre-commit run --hook-stage manual ruff-format --all-files)
-        stages: [manual]
       - id: mypy
         name: mypy
         entry: mypy  # the files and settings of [tool.mypy]: the whole package, not the staged files

@@ -117,13 +117,25 @@ def bench(cycle_arg: str, veh: Any, vehicle_name: str, repeats: int, save_interv
     walk = [r[0] for r in runs]
     med = statistics.median(walk)
     return {
-        "bench": "fastsim", "version": fastsim.__version__, "cycle": name, "cycle_source": source, "vehicle": vehicle_name,
-        "veh_type": veh.veh_type(), "mass_kg": round(float(veh.to_dict()["mass_kilograms"]), 1),
-        "dt_s": steps.pop() if len(steps) == 1 else None, "points": cyc.len(), "sim_s": sim_s,
-        "save_interval": save_interval, "walk_s_median": round(med, 6), "walk_s_min": round(min(walk), 6),
-        "build_walk_s_median": round(statistics.median(r[1] for r in runs), 6), "warmup_s": round(warmup_s, 6),
-        "sim_s_per_wall_s": round(sim_s / med), "us_per_step": round(med / (cyc.len() - 1) * 1e6, 2),
-        "fuel_mj": fuel_mj(runs[-1][2]), "repeats": repeats,
+        "bench": "fastsim",
+        "version": fastsim.__version__,
+        "cycle": name,
+        "cycle_source": source,
+        "vehicle": vehicle_name,
+        "veh_type": veh.veh_type(),
+        "mass_kg": round(float(veh.to_dict()["mass_kilograms"]), 1),
+        "dt_s": steps.pop() if len(steps) == 1 else None,
+        "points": cyc.len(),
+        "sim_s": sim_s,
+        "save_interval": save_interval,
+        "walk_s_median": round(med, 6),
+        "walk_s_min": round(min(walk), 6),
+        "build_walk_s_median": round(statistics.median(r[1] for r in runs), 6),
+        "warmup_s": round(warmup_s, 6),
+        "sim_s_per_wall_s": round(sim_s / med),
+        "us_per_step": round(med / (cyc.len() - 1) * 1e6, 2),
+        "fuel_mj": fuel_mj(runs[-1][2]),
+        "repeats": repeats,
     }
 
 

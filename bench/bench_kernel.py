@@ -43,12 +43,23 @@ def bench(vehicle, cycle, schedule, *, dt_ms: float, adaptive: bool, dt_long_ms:
     med = statistics.median(times[1:])
     sim_s = c.n_steps * P.dt_s
     return {
-        "bench": "kernel", "mode": "adaptive" if adaptive else "fixed", "cycle": cycle.name, "dt_ms": dt_ms,
-        "dt_long_ms": dt_long_ms if adaptive else None, "fine_steps": c.n_steps, "kernel_steps": int(s[S.steps]),
-        "log_rate_hz": log_rate_hz, "median_s": round(med, 5), "min_s": round(min(times[1:]), 5), "warmup_s": round(times[0], 4),
-        "ns_per_kernel_step": round(med / int(s[S.steps]) * 1e9, 1), "sim_s_per_wall_s": round(sim_s / med),
-        "fuel_kg": round(float(acc[A.fuel_kg]), 6), "shifts": int(acc[A.shifts]),
-        "speed_error_rms_mps": round(float(np.sqrt(acc[A.err_sq] / acc[A.time_s])), 4), "trace_violation_s": round(float(acc[A.viol_s]), 3),
+        "bench": "kernel",
+        "mode": "adaptive" if adaptive else "fixed",
+        "cycle": cycle.name,
+        "dt_ms": dt_ms,
+        "dt_long_ms": dt_long_ms if adaptive else None,
+        "fine_steps": c.n_steps,
+        "kernel_steps": int(s[S.steps]),
+        "log_rate_hz": log_rate_hz,
+        "median_s": round(med, 5),
+        "min_s": round(min(times[1:]), 5),
+        "warmup_s": round(times[0], 4),
+        "ns_per_kernel_step": round(med / int(s[S.steps]) * 1e9, 1),
+        "sim_s_per_wall_s": round(sim_s / med),
+        "fuel_kg": round(float(acc[A.fuel_kg]), 6),
+        "shifts": int(acc[A.shifts]),
+        "speed_error_rms_mps": round(float(np.sqrt(acc[A.err_sq] / acc[A.time_s])), 4),
+        "trace_violation_s": round(float(acc[A.viol_s]), 3),
     }
 
 
@@ -68,8 +79,7 @@ def main() -> None:
         cycle = load_cycle(str(ROOT / "cycles" / f"{name}.yaml"))
         fixed = None
         for mode in a.modes.split(","):
-            r = bench(vehicle, cycle, schedule, dt_ms=a.dt_ms, adaptive=mode == "adaptive", dt_long_ms=a.dt_long_ms, repeat=a.repeat,
-                      log_rate_hz=a.log_rate_hz)
+            r = bench(vehicle, cycle, schedule, dt_ms=a.dt_ms, adaptive=mode == "adaptive", dt_long_ms=a.dt_long_ms, repeat=a.repeat, log_rate_hz=a.log_rate_hz)
             if mode == "fixed":
                 fixed = r
             elif fixed is not None:

@@ -65,14 +65,25 @@ def main() -> None:
             api.run(inputs, out_dir=out)
             with_log.append(time.perf_counter() - t0)
     med = statistics.median
-    print(json.dumps({
-        "bench": "run_end_to_end", "command": "hdpt run vehicles/hd16t.yaml", "repeat": a.repeat,
-        "first_run_with_compile_s": round(cold, 3), "warm_run_median_s": round(med(warm), 3),
-        "warm_run_min_s": round(min(warm), 3), "jit_compile_s_estimate": round(cold - med(warm), 3),
-        "peak_rss_mb_warm": round(peak_mb, 1), "peak_rss_mb_first_run": round(cold_mb, 1), "mcap_mb": round(mcap_mb, 2),
-        "in_process_no_log_median_s": round(med(no_log), 3), "in_process_with_log_median_s": round(med(with_log), 3),
-        "log_writing_s": round(med(with_log) - med(no_log), 3),
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "run_end_to_end",
+                "command": "hdpt run vehicles/hd16t.yaml",
+                "repeat": a.repeat,
+                "first_run_with_compile_s": round(cold, 3),
+                "warm_run_median_s": round(med(warm), 3),
+                "warm_run_min_s": round(min(warm), 3),
+                "jit_compile_s_estimate": round(cold - med(warm), 3),
+                "peak_rss_mb_warm": round(peak_mb, 1),
+                "peak_rss_mb_first_run": round(cold_mb, 1),
+                "mcap_mb": round(mcap_mb, 2),
+                "in_process_no_log_median_s": round(med(no_log), 3),
+                "in_process_with_log_median_s": round(med(with_log), 3),
+                "log_writing_s": round(med(with_log) - med(no_log), 3),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -23,15 +23,23 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = ["sweep-alpha", "vehicles/hd16t.yaml", "--cycles", "ftp75,us06,udds", "--alpha", "5:85:10"]
-COMPARE = ["compare-schedules", "vehicles/hd16t.yaml", "--cycles", "ftp75,us06,udds",
-           "--baseline", "alpha=40,schedule=baseline_engine_speed",
-           "--candidate", "alpha=40,schedule=derived", "--candidate", "alpha=65,schedule=derived"]
+COMPARE = [
+    "compare-schedules",
+    "vehicles/hd16t.yaml",
+    "--cycles",
+    "ftp75,us06,udds",
+    "--baseline",
+    "alpha=40,schedule=baseline_engine_speed",
+    "--candidate",
+    "alpha=40,schedule=derived",
+    "--candidate",
+    "alpha=65,schedule=derived",
+]
 
 
 def wall(args, env, out) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "hdpt", *args, "--out", out], cwd=ROOT, env=env, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run([sys.executable, "-m", "hdpt", *args, "--out", out], cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
 
 
@@ -52,12 +60,18 @@ def main() -> None:
             shutil.rmtree(Path(tmp) / "cache" / "schedules", ignore_errors=True)
             compare.append(wall(COMPARE, env, out))
     med = statistics.median
-    print(json.dumps({
-        "bench": "studies", "cores": len(os.sched_getaffinity(0)), "repeat": a.repeat,
-        "sweep_alpha_9x3_deriving_median_s": round(med(sweep_cold), 2),
-        "sweep_alpha_9x3_cached_schedules_median_s": round(med(sweep_warm), 2),
-        "compare_schedules_deriving_median_s": round(med(compare), 2),
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "studies",
+                "cores": len(os.sched_getaffinity(0)),
+                "repeat": a.repeat,
+                "sweep_alpha_9x3_deriving_median_s": round(med(sweep_cold), 2),
+                "sweep_alpha_9x3_cached_schedules_median_s": round(med(sweep_warm), 2),
+                "compare_schedules_deriving_median_s": round(med(compare), 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

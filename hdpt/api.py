@@ -1,9 +1,9 @@
 """The Python API behind the command line; tests call it directly.
 
-    from hdpt.api import load_inputs, run
-    inputs = load_inputs("vehicles/hd16t.yaml", cycle="us06")
-    out = run(inputs, alpha_deg=65, out_dir="runs/")
-    out.summary["fuel_kg"], out.mcap_path
+from hdpt.api import load_inputs, run
+inputs = load_inputs("vehicles/hd16t.yaml", cycle="us06")
+out = run(inputs, alpha_deg=65, out_dir="runs/")
+out.summary["fuel_kg"], out.mcap_path
 """
 
 from __future__ import annotations
@@ -56,9 +56,11 @@ def file_sha256(path: Path) -> str:
 
 
 def _shift_quality_text(v: np.ndarray) -> str:
-    return (f"shift quality {int(v[0])}→{int(v[1])} ({K.SHIFT_TYPE_NAMES[int(v[2])].replace('_', ' ')}): "
-            f"duration {v[3]:.3f} s, torque interruption {v[4]:.3f} s, slip energy {j_to_kj(v[5]):.2f} kJ, "
-            f"max |Δa| {v[6]:.2f} m/s², peak jerk {v[7]:.1f} m/s³")
+    return (
+        f"shift quality {int(v[0])}→{int(v[1])} ({K.SHIFT_TYPE_NAMES[int(v[2])].replace('_', ' ')}): "
+        f"duration {v[3]:.3f} s, torque interruption {v[4]:.3f} s, slip energy {j_to_kj(v[5]):.2f} kJ, "
+        f"max |Δa| {v[6]:.2f} m/s², peak jerk {v[7]:.1f} m/s³"
+    )
 
 
 EVENT_TEXT = {
@@ -105,10 +107,20 @@ def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float =
     return stem
 
 
-def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
-        out_dir: str | Path | None = None, write_log: bool = True, name: str | None = None,
-        progress: Callable[[float, float], None] | None = None, strict: bool = False, stepping: str = "fixed",
-        dt_long_s: float = DT_LONG_S) -> RunOutput:
+def run(
+    inputs: RunInputs,
+    *,
+    alpha_deg: float | None = None,
+    dt_s: float = 1e-3,
+    log_rate_hz: float = 50.0,
+    out_dir: str | Path | None = None,
+    write_log: bool = True,
+    name: str | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    strict: bool = False,
+    stepping: str = "fixed",
+    dt_long_s: float = DT_LONG_S,
+) -> RunOutput:
     """Simulate one vehicle × cycle × schedule. With ``out_dir``, write the summary JSON and (unless
     ``write_log`` is False) the MCAP log there, each complete or not at all. ``strict`` makes leaving
     the fuel map's grid a fault instead of a clamp that is reported in the summary. ``stepping`` is
@@ -124,15 +136,29 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
     if not math.isfinite(dt_long_s) or not dt_s <= dt_long_s <= 1.0:
         raise UsageError(f"long step {dt_long_s * 1e3:g} ms must lie between the step ({dt_s * 1e3:g} ms) and 1000 ms")
     t0 = time.perf_counter()
-    compiled = compile_run(veh, inputs.cycle, inputs.schedule, dt_s=dt_s, log_rate_hz=log_rate_hz if write_log else 0.0,
-                           alpha_deg=alpha, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path),
-                           strict=strict, adaptive=stepping == "adaptive", dt_long_s=dt_long_s)
+    compiled = compile_run(
+        veh,
+        inputs.cycle,
+        inputs.schedule,
+        dt_s=dt_s,
+        log_rate_hz=log_rate_hz if write_log else 0.0,
+        alpha_deg=alpha,
+        schedule_file=str(inputs.schedule_path),
+        vehicle_file=str(inputs.vehicle_path),
+        strict=strict,
+        adaptive=stepping == "adaptive",
+        dt_long_s=dt_long_s,
+    )
     timings = {"compile_s": time.perf_counter() - t0}
     stem = name or output_stem(inputs, alpha, dt_s, stepping)
     files = RunFiles(out_dir, stem, write_log=write_log, log_rows=compiled.n_steps // compiled.params.log_every + 1 if write_log else 0)
     try:
-        log = files.open_log(start_ns=time.time_ns(), clutches=compiled.clutch_names, config=_config_docs(inputs, alpha),
-                             run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz))
+        log = files.open_log(
+            start_ns=time.time_ns(),
+            clutches=compiled.clutch_names,
+            config=_config_docs(inputs, alpha),
+            run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz),
+        )
         sink = None
         if log is not None:
             log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {s_to_ms(dt_s):g} ms, {stepping} stepping")
@@ -142,12 +168,14 @@ def run(inputs: RunInputs, *, alpha_deg: float | None = None, dt_s: float = 1e-3
 
         res = _simulate(compiled, files, sink, progress, out_dir)
         timings["simulate_and_log_s"] = time.perf_counter() - t0 - timings["compile_s"]
-        summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha,
-                            density_kg_per_l=veh.engine.fuel_density_kg_per_l)
+        summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha, density_kg_per_l=veh.engine.fuel_density_kg_per_l)
         summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}
         if log is not None:
-            log.event(compiled.params.t0_s + res.duration_s, INFO,
-                      f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts")
+            log.event(
+                compiled.params.t0_s + res.duration_s,
+                INFO,
+                f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts",
+            )
         files.commit(summary, flatten({k: v for k, v in summary.items() if k != "inputs"}))
         timings["total_s"] = time.perf_counter() - t0
         return RunOutput(summary, res, files.mcap_path, files.summary_path, timings)
@@ -168,8 +196,9 @@ def _simulate(compiled: Compiled, files: RunFiles, sink, progress, out_dir) -> S
     try:
         return simulate(compiled, sink=sink, progress=track)
     except KeyboardInterrupt:
-        raise Interrupted(f"interrupted after {reached[0]:.0f} of {compiled.n_steps * compiled.params.dt_s:.0f} s simulated; "
-                          "nothing was written under a final name") from None
+        raise Interrupted(
+            f"interrupted after {reached[0]:.0f} of {compiled.n_steps * compiled.params.dt_s:.0f} s simulated; nothing was written under a final name"
+        ) from None
     except OSError as exc:
         raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
     except SimulationFault as fault:

@@ -102,8 +102,13 @@ def main() -> None:
 @click.option("--no-log", is_flag=True, help="Write only the summary, no MCAP log.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--strict", is_flag=True, help="Stop with an error when the engine leaves the fuel map's grid.")
-@click.option("--stepping", type=click.Choice(["fixed", "adaptive"]), default="fixed", show_default=True,
-              help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).")
+@click.option(
+    "--stepping",
+    type=click.Choice(["fixed", "adaptive"]),
+    default="fixed",
+    show_default=True,
+    help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).",
+)
 @click.option("--dt-long-ms", type=float, default=50.0, show_default=True, help="Adaptive stepping's long step, ms.")
 def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
@@ -114,8 +119,18 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     inputs = api.load_inputs(vehicle, cycle, schedule)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
-        out = api.run(inputs, alpha_deg=alpha_deg, dt_s=ms_to_s(dt_ms), log_rate_hz=log_rate_hz, out_dir=out_dir,
-                      write_log=not no_log, progress=bar, strict=strict, stepping=stepping, dt_long_s=ms_to_s(dt_long_ms))
+        out = api.run(
+            inputs,
+            alpha_deg=alpha_deg,
+            dt_s=ms_to_s(dt_ms),
+            log_rate_hz=log_rate_hz,
+            out_dir=out_dir,
+            write_log=not no_log,
+            progress=bar,
+            strict=strict,
+            stepping=stepping,
+            dt_long_s=ms_to_s(dt_long_ms),
+        )
     finally:
         bar.close()
     if as_json:
@@ -137,13 +152,17 @@ def _settings(method: str, accelerations: str | None, hysteresis_mph: float, min
             acc = tuple(float(a) for a in accelerations.split(","))
         except ValueError:
             raise UsageError(f"--accelerations {accelerations!r}: expected a comma list of mph/s") from None
-    return DeriveSettings(method=method.replace("-", "_"), accelerations_mph_per_s=acc, hysteresis_mph=hysteresis_mph,
-                          min_upshift_speed_mph=min_upshift_mph)
+    return DeriveSettings(method=method.replace("-", "_"), accelerations_mph_per_s=acc, hysteresis_mph=hysteresis_mph, min_upshift_speed_mph=min_upshift_mph)
 
 
 def _study_options(f):
-    f = click.option("--method", type=click.Choice(["dynamic", "quasi-static"]), default="dynamic", show_default=True,
-                     help="Schedule derivation: manual-gear ramps simulated, or steady operating points.")(f)
+    f = click.option(
+        "--method",
+        type=click.Choice(["dynamic", "quasi-static"]),
+        default="dynamic",
+        show_default=True,
+        help="Schedule derivation: manual-gear ramps simulated, or steady operating points.",
+    )(f)
     f = click.option("--accelerations", help="Ramp accelerations in mph/s (default 0.2,0.4,0.6,0.8,1,2,3).")(f)
     f = click.option("--hysteresis-mph", type=float, default=3.0, show_default=True, help="Downshift line below the upshift line.")(f)
     f = click.option("--min-upshift-mph", type=float, default=5.0, show_default=True, help="Never upshift below this speed.")(f)
@@ -153,8 +172,13 @@ def _study_options(f):
 def _jobs_log(f):
     f = click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations (default: all cores).")(f)
     f = click.option("--log", "write_logs", is_flag=True, help="Also write each run's MCAP log into --out/logs.")(f)
-    f = click.option("--stepping", type=click.Choice(["fixed", "adaptive"]), default="fixed", show_default=True,
-                     help="The runs' stepping (README, Adaptive stepping); the derivation's ramps always use the fixed step.")(f)
+    f = click.option(
+        "--stepping",
+        type=click.Choice(["fixed", "adaptive"]),
+        default="fixed",
+        show_default=True,
+        help="The runs' stepping (README, Adaptive stepping); the derivation's ramps always use the fixed step.",
+    )(f)
     return f
 
 
@@ -190,14 +214,18 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
     d = derive(veh, alpha, s, vehicle_sha256=file_sha256(vpath), vehicle_file=str(vpath))
     write_schedule(d.schedule, out)
     ai = min(range(len(s.accelerations_mph_per_s)), key=lambda k: abs(s.accelerations_mph_per_s[k] - 1.0))
-    pngs = [plots.fuel_rate_by_gear(d.curves, ai, s.accelerations_mph_per_s, veh.name, pdir / f"{out.stem}.fuel_rate.png"),
-            plots.shift_map(d.schedule, d.points, f"{veh.name}, α = {alpha:g}° ({s.method})", pdir / f"{out.stem}.shift_map.png")]
+    pngs = [
+        plots.fuel_rate_by_gear(d.curves, ai, s.accelerations_mph_per_s, veh.name, pdir / f"{out.stem}.fuel_rate.png"),
+        plots.shift_map(d.schedule, d.points, f"{veh.name}, α = {alpha:g}° ({s.method})", pdir / f"{out.stem}.shift_map.png"),
+    ]
     click.echo(f"{veh.name}, α = {alpha:g}°, method {s.method}: crossing points (speed mph @ pedal %)")
     for fit in d.fits:
         g = fit["from_gear"]
         pts = ", ".join(f"{p['speed_mph']:.1f}@{p['pedal_pct']:.0f}" for p in d.points if p["from_gear"] == g)
-        click.echo(f"  {g}→{g + 1}: {pts or 'none'}; fit v = {fit['intercept_mph']:.2f} + {fit['slope_mph_per_pedal_pct']:.4f}·pedal, "
-                   f"clamped ≥ {fit['min_upshift_speed_mph']:.1f} mph")
+        click.echo(
+            f"  {g}→{g + 1}: {pts or 'none'}; fit v = {fit['intercept_mph']:.2f} + {fit['slope_mph_per_pedal_pct']:.4f}·pedal, "
+            f"clamped ≥ {fit['min_upshift_speed_mph']:.1f} mph"
+        )
     for p in (out, *pngs):
         click.echo(f"wrote {p}")
 
@@ -220,8 +248,7 @@ def _print_table(headers, rows):
 @click.option("--out", "out_dir", default="studies/sweep", show_default=True, help="Output folder.")
 @_study_options
 @_jobs_log
-def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs,
-                stepping):
+def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs, stepping):
     """For each α derive its schedule and drive each cycle (the paper's Figure 17)."""
     from pathlib import Path
 
@@ -237,26 +264,39 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
     atomic.check_writable(out)
     bar = Progress("sweep-alpha", delay_s=0.5, unit="tasks")
     try:
-        res = runner.sweep(vpath, cycles, alphas, s, jobs=jobs or runner.default_jobs(),
-                           log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
+        res = runner.sweep(
+            vpath, cycles, alphas, s, jobs=jobs or runner.default_jobs(), log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping
+        )
     finally:
         bar.close()
     atomic.write_json(out / "sweep.json", res)
-    atomic.write_csv(out / "sweep.csv", ({"alpha_deg": a, "cycle": c, **{k: res["cycles"][c][k][i] for k in
-                     ("fuel_kg", "fuel_rel", "fuel_l_per_100km", "shift_count", "speed_error_rms_mps", "trace_violation_s",
-                      *runner.DRIVABILITY_KEYS)}}
-                     for c in res["cycles"] for i, a in enumerate(alphas)))
+    atomic.write_csv(
+        out / "sweep.csv",
+        (
+            {
+                "alpha_deg": a,
+                "cycle": c,
+                **{
+                    k: res["cycles"][c][k][i]
+                    for k in ("fuel_kg", "fuel_rel", "fuel_l_per_100km", "shift_count", "speed_error_rms_mps", "trace_violation_s", *runner.DRIVABILITY_KEYS)
+                },
+            }
+            for c in res["cycles"]
+            for i, a in enumerate(alphas)
+        ),
+    )
     png = plots.sweep_figure(res, out / "sweep.png")
     names = list(res["cycles"])
-    rows = [[f"{a:g}"] + [f"{res['cycles'][c]['fuel_kg'][i]:.3f} ({res['cycles'][c]['fuel_rel'][i]:.3f})" for c in names]
-            for i, a in enumerate(alphas)]
+    rows = [[f"{a:g}"] + [f"{res['cycles'][c]['fuel_kg'][i]:.3f} ({res['cycles'][c]['fuel_rel'][i]:.3f})" for c in names] for i, a in enumerate(alphas)]
     rows.append(["best α"] + [_fmt(res["cycles"][c]["best_alpha_deg"], "{:g}°") for c in names])
     _print_table(["α (°)"] + [f"{c} fuel kg (rel.)" for c in names], rows)
     for c in names:
         ex = res["cycles"][c]["excluded_from_best_alpha_deg"]
         if ex:
-            click.echo(f"{c}: α = {', '.join(f'{a:g}°' for a in ex)} left out of 'best α': more time outside the "
-                       "trace tolerance than the best-tracking α (they save fuel by driving less)")
+            click.echo(
+                f"{c}: α = {', '.join(f'{a:g}°' for a in ex)} left out of 'best α': more time outside the "
+                "trace tolerance than the best-tracking α (they save fuel by driving less)"
+            )
     for p in (out / "sweep.json", out / "sweep.csv", png):
         click.echo(f"wrote {p}")
 
@@ -264,14 +304,20 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
 @main.command("compare-schedules")
 @click.argument("vehicle", type=click.Path(dir_okay=False))
 @click.option("--cycles", "cycles_text", default="ftp75,us06,udds", show_default=True, help="Comma list of cycle stems or files.")
-@click.option("--baseline", "baseline_text", default="alpha=40,schedule=baseline_engine_speed", show_default=True,
-              help="alpha=…,schedule=… (a file, a shipped stem or derived)[,name=…]")
+@click.option(
+    "--baseline",
+    "baseline_text",
+    default="alpha=40,schedule=baseline_engine_speed",
+    show_default=True,
+    help="alpha=…,schedule=… (a file, a shipped stem or derived)[,name=…]",
+)
 @click.option("--candidate", "candidate_texts", multiple=True, required=True, help="Like --baseline; repeat for more.")
 @click.option("--out", "out_dir", default="studies/compare", show_default=True, help="Output folder.")
 @_study_options
 @_jobs_log
-def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph,
-                      min_upshift_mph, jobs, write_logs, stepping):
+def compare_schedules(
+    vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs, stepping
+):
     """Compare configurations (α × schedule) against a baseline (the paper's Table 3)."""
     from pathlib import Path
 
@@ -292,8 +338,9 @@ def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_
     atomic.check_writable(out)
     bar = Progress("compare-schedules", delay_s=0.5, unit="runs")
     try:
-        res = runner.compare(vpath, cycles, base, cands, s, jobs=jobs or runner.default_jobs(),
-                             log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
+        res = runner.compare(
+            vpath, cycles, base, cands, s, jobs=jobs or runner.default_jobs(), log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping
+        )
     finally:
         bar.close()
     atomic.write_json(out / "compare.json", res)
@@ -312,17 +359,24 @@ def compare_schedules(vehicle, cycles_text, baseline_text, candidate_texts, out_
         rows.append(row)
     _print_table(["cycle", "baseline fuel"] + names, rows)
     if any(not r["tracks_as_well_as_baseline"] for r in res["rows"]):
-        click.echo("* follows the trace less well than the baseline (more time outside the ±2 mph tolerance): "
-                   "not a fair saving")
+        click.echo("* follows the trace less well than the baseline (more time outside the ±2 mph tolerance): not a fair saving")
     click.echo("drivability (shifts; shift duration p95; |Δa| p95; jerk p95; slip energy):")
     rows = []
     for c in cyc:
         b = res["baseline"]["cycles"][c]
         entries = [(base.name, b)] + [(n, next(x for x in res["rows"] if x["cycle"] == c and x["name"] == n)) for n in names]
         for n, r in entries:
-            rows.append([c, n, str(r["shift_count"]), _fmt(r["shift_duration_p95_s"], "{:.2f} s"),
-                         _fmt(r["max_delta_acc_p95_mps2"], "{:.2f} m/s²"), _fmt(r["peak_jerk_p95_mps3"], "{:.1f} m/s³"),
-                         f"{r['slip_energy_total_kj']:.0f} kJ"])
+            rows.append(
+                [
+                    c,
+                    n,
+                    str(r["shift_count"]),
+                    _fmt(r["shift_duration_p95_s"], "{:.2f} s"),
+                    _fmt(r["max_delta_acc_p95_mps2"], "{:.2f} m/s²"),
+                    _fmt(r["peak_jerk_p95_mps3"], "{:.1f} m/s³"),
+                    f"{r['slip_energy_total_kj']:.0f} kJ",
+                ]
+            )
     _print_table(["cycle", "configuration", "shifts", "duration p95", "|Δa| p95", "jerk p95", "slip energy"], rows)
     for p in (out / "compare.json", out / "compare.csv", png):
         click.echo(f"wrote {p}")

@@ -158,8 +158,16 @@ def gearbox_params(v: Vehicle, dt_s: float) -> GearboxParams:
     table = np.zeros((len(cl), CL_COLS))
     for i, c in enumerate(cl):
         decay = math.exp(-c.spring_rate_n_per_m * dt_s / c.piston_damping_n_s_per_m)
-        table[i] = (c.piston_area_m2, c.piston_damping_n_s_per_m, c.spring_rate_n_per_m, c.spring_preload_n, c.stroke_m,
-                    c.friction_coefficient * c.friction_surfaces * c.mean_radius_m, c.torque_ratio_to_input, decay)
+        table[i] = (
+            c.piston_area_m2,
+            c.piston_damping_n_s_per_m,
+            c.spring_rate_n_per_m,
+            c.spring_preload_n,
+            c.stroke_m,
+            c.friction_coefficient * c.friction_surfaces * c.mean_radius_m,
+            c.torque_ratio_to_input,
+            decay,
+        )
     return GearboxParams(
         ratio=_a([g.ratio for g in gb.gears]),
         efficiency=_a([g.efficiency for g in gb.gears]),
@@ -229,8 +237,9 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         es = sched.engine_speed
         assert es is not None
         if len(es.upshift_rpm) != ng - 1:
-            raise ConfigError(file, [("engine_speed.upshift_rpm", None,
-                                      f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(es.upshift_rpm)}")])
+            raise ConfigError(
+                file, [("engine_speed.upshift_rpm", None, f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(es.upshift_rpm)}")]
+            )
         up[:] = np.asarray(es.upshift_rpm) * RPM
         down[:] = np.asarray(es.downshift_rpm) * RPM
         signal_engine = 1 if es.signal == "engine" else 0
@@ -299,15 +308,35 @@ def check_brakes(vehicle: Vehicle, cycle: Cycle, vehicle_file: str = "") -> None
     have = b.brake_force_n()
     if have < need:
         key = "body.max_brake_force_n" if b.max_brake_force_n is not None else "body.max_brake_deceleration_mps2"
-        raise ConfigError(vehicle_file, [(key, None, f"the service brake ({have:.0f} N at full pedal) cannot hold {b.mass_kg:g} kg "
-                                          f"at rest on the {steep * 100:.1f} % grade of cycle {cycle.name}, "
-                                          f"which needs {need:.0f} N; give a larger brake capability "
-                                          f"(max_brake_deceleration_mps2 scales with the mass)")])
+        raise ConfigError(
+            vehicle_file,
+            [
+                (
+                    key,
+                    None,
+                    f"the service brake ({have:.0f} N at full pedal) cannot hold {b.mass_kg:g} kg "
+                    f"at rest on the {steep * 100:.1f} % grade of cycle {cycle.name}, "
+                    f"which needs {need:.0f} N; give a larger brake capability "
+                    f"(max_brake_deceleration_mps2 scales with the mass)",
+                )
+            ],
+        )
 
 
-def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: float = 1e-3, log_rate_hz: float = 50.0,
-                alpha_deg: float | None = None, schedule_file: str = "", vehicle_file: str = "",
-                strict: bool = False, adaptive: bool = False, dt_long_s: float = DT_LONG_S) -> Compiled:
+def compile_run(
+    vehicle: Vehicle,
+    cycle: Cycle,
+    schedule: Schedule,
+    *,
+    dt_s: float = 1e-3,
+    log_rate_hz: float = 50.0,
+    alpha_deg: float | None = None,
+    schedule_file: str = "",
+    vehicle_file: str = "",
+    strict: bool = False,
+    adaptive: bool = False,
+    dt_long_s: float = DT_LONG_S,
+) -> Compiled:
     """Compile validated configuration into the kernel's parameters.
 
     ``adaptive`` turns on adaptive (multirate) stepping: ``dt_s`` while anything fast happens,
@@ -321,9 +350,11 @@ def compile_run(vehicle: Vehicle, cycle: Cycle, schedule: Schedule, *, dt_s: flo
     check_brakes(vehicle, cycle, vehicle_file)
     steps = (cycle.time_s[-1] - cycle.time_s[0]) / dt_s
     if not steps <= MAX_STEPS:
-        raise UsageError(f"{steps:.3g} steps ({cycle.time_s[-1] - cycle.time_s[0]:g} s of cycle {cycle.name} at "
-                         f"{dt_s * 1e3:g} ms) exceed the limit of {MAX_STEPS:.0e} steps per run; use a larger step "
-                         "or a shorter cycle")
+        raise UsageError(
+            f"{steps:.3g} steps ({cycle.time_s[-1] - cycle.time_s[0]:g} s of cycle {cycle.name} at "
+            f"{dt_s * 1e3:g} ms) exceed the limit of {MAX_STEPS:.0e} steps per run; use a larger step "
+            "or a shorter cycle"
+        )
     t = _a(cycle.time_s)
     vv = _a(cycle.speed_si())
     gr = _a(cycle.grade_si())

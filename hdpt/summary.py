@@ -58,8 +58,7 @@ def energy_audit(res: SimResult) -> dict[str, float]:
 def loss_sign_check(res: SimResult) -> dict[str, dict[str, float]]:
     """Per dissipative term: steps where its instantaneous power was negative, and the most negative power."""
     a = res.acc
-    return {name: {"negative_steps": int(a[A_NEG_N0 + i]), "most_negative_w": float(a[A_NEG_MIN0 + i])}
-            for i, name in enumerate(LOSS_TERMS)}
+    return {name: {"negative_steps": int(a[A_NEG_N0 + i]), "most_negative_w": float(a[A_NEG_MIN0 + i])} for i, name in enumerate(LOSS_TERMS)}
 
 
 SHIFT_METRICS = ("duration_s", "interruption_s", "slip_energy_j", "max_delta_acc_mps2", "peak_jerk_mps3")
@@ -69,11 +68,15 @@ def shift_records(events: np.ndarray) -> list[dict]:
     """One record per completed shift, from the kernel's EV_SHIFT_QUALITY events."""
     out = []
     for row in events[events[:, 1] == K.EV_SHIFT_QUALITY]:
-        out.append({
-            "time_s": float(row[0]), "from_gear": int(row[2]), "to_gear": int(row[3]),
-            "type": K.SHIFT_TYPE_NAMES[int(row[4])],
-            **{m: float(v) for m, v in zip(SHIFT_METRICS, row[5:10])},
-        })
+        out.append(
+            {
+                "time_s": float(row[0]),
+                "from_gear": int(row[2]),
+                "to_gear": int(row[3]),
+                "type": K.SHIFT_TYPE_NAMES[int(row[4])],
+                **{m: float(v) for m, v in zip(SHIFT_METRICS, row[5:10])},
+            }
+        )
     return out
 
 
@@ -85,8 +88,7 @@ def shift_quality(recs: list[dict]) -> dict:
         entry: dict = {"count": len(rs)}
         for m in SHIFT_METRICS:
             vals = np.array([r[m] for r in rs])
-            entry[m] = ({"p50": float(np.percentile(vals, 50)), "p95": float(np.percentile(vals, 95)), "max": float(vals.max())}
-                        if len(vals) else None)
+            entry[m] = {"p50": float(np.percentile(vals, 50)), "p95": float(np.percentile(vals, 95)), "max": float(vals.max())} if len(vals) else None
         out[kind] = entry
     return out
 
@@ -147,8 +149,9 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
         # per-distance figures need a distance: standing still (or nearly) is a legitimate run
         "fuel_l_per_100km": fuel_l / dist_km * 100.0 if dist_km >= MIN_DISTANCE_KM else None,
         "mpg_us": km_to_miles(dist_km) / l_to_us_gallons(fuel_l) if dist_km >= MIN_DISTANCE_KM and fuel_l > 0 else None,
-        "per_distance_note": "" if dist_km >= MIN_DISTANCE_KM else
-        f"distance {km_to_m(dist_km):.3g} m is below {km_to_m(MIN_DISTANCE_KM):g} m: no per-distance fuel figures",
+        "per_distance_note": ""
+        if dist_km >= MIN_DISTANCE_KM
+        else f"distance {km_to_m(dist_km):.3g} m is below {km_to_m(MIN_DISTANCE_KM):g} m: no per-distance fuel figures",
         "avg_bsfc_g_per_kwh": kg_to_g(fuel_kg) / j_to_kwh(e_pos) if e_pos > 0 else 0.0,
         "distance_km": dist_km,
         "target_distance_km": m_to_km(target_distance_m(res)),
@@ -191,15 +194,21 @@ def format_table(s: dict) -> str:
         ("throttle slope α", f"{s['alpha_deg']:g}° (scale {s['alpha_scale_nm_per_rpm']:g} N·m/rpm)"),
         ("step / duration", f"{s_to_ms(s['dt_s']):g} ms / {s['duration_s']:.1f} s"),
         ("fuel", f"{s['fuel_kg']:.4f} kg = {s['fuel_l']:.3f} L"),
-        ("fuel economy", f"{s['fuel_l_per_100km']:.2f} L/100 km = {s['mpg_us']:.2f} mpg (US)"
-         if s["fuel_l_per_100km"] is not None and s["mpg_us"] is not None else s["per_distance_note"] or "n/a"),
+        (
+            "fuel economy",
+            f"{s['fuel_l_per_100km']:.2f} L/100 km = {s['mpg_us']:.2f} mpg (US)"
+            if s["fuel_l_per_100km"] is not None and s["mpg_us"] is not None
+            else s["per_distance_note"] or "n/a",
+        ),
         ("average BSFC", f"{s['avg_bsfc_g_per_kwh']:.1f} g/kWh"),
         ("distance (target)", f"{s['distance_km']:.3f} km ({s['target_distance_km']:.3f} km)"),
         ("shifts", str(s["shift_count"])),
         ("shift duration p50 / max", _shift_line(s["shift_quality"], "duration_s", "{:.2f} s")),
         ("shift |Δa| p50 / max", _shift_line(s["shift_quality"], "max_delta_acc_mps2", "{:.2f} m/s²")),
-        ("pedal hand-overs", f"{s['driver']['pedal_handovers']} foot moves between pedals; the brake was applied or "
-                             f"released {s['driver']['brake_toggles']} times"),
+        (
+            "pedal hand-overs",
+            f"{s['driver']['pedal_handovers']} foot moves between pedals; the brake was applied or released {s['driver']['brake_toggles']} times",
+        ),
         ("time in gear", ", ".join(f"{g}: {t:.0f} s" for g, t in s["time_in_gear_s"].items())),
         ("speed error rms / max", f"{s['speed_error_rms_mps']:.3f} / {s['speed_error_max_mps']:.3f} m/s"),
         ("outside ±2 mph / ±1 s", f"{s['trace_violation_s']:.1f} s"),
@@ -207,8 +216,7 @@ def format_table(s: dict) -> str:
         ("engine work + / −", f"{j_to_kwh(e['engine_work_positive_j']):.3f} / {j_to_kwh(e['engine_work_negative_j']):.3f} kWh"),
         ("accessories", f"{j_to_kwh(e['accessory_j']):.3f} kWh"),
         ("energy residual", f"{e['residual_j']:.3g} J ({frac_to_pct(e['residual_frac']):.2e} % of positive engine work)"),
-        ("negative-loss steps", ", ".join(f"{k}: {v['negative_steps']}" for k, v in s["loss_sign_check"].items()
-                                          if v["negative_steps"]) or "none"),
+        ("negative-loss steps", ", ".join(f"{k}: {v['negative_steps']}" for k, v in s["loss_sign_check"].items() if v["negative_steps"]) or "none"),
     ]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k.ljust(w)}  {v}" for k, v in rows)

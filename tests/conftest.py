@@ -40,14 +40,12 @@ def stalling_engine(d: dict) -> None:
 
 
 def make_cycle(time_s, speed_mps, name="test", grade_frac=None) -> Cycle:
-    return Cycle(schema_version=1, name=name, time_s=list(time_s), speed_mps=list(speed_mps),
-                 grade_frac=None if grade_frac is None else list(grade_frac))
+    return Cycle(schema_version=1, name=name, time_s=list(time_s), speed_mps=list(speed_mps), grade_frac=None if grade_frac is None else list(grade_frac))
 
 
 def inputs_with(vehicle: Vehicle | None = None, cycle: Cycle | None = None, schedule: Schedule | None = None) -> RunInputs:
     base = load_inputs(HD16T)
-    return RunInputs(vehicle or base.vehicle, cycle or base.cycle, schedule or base.schedule,
-                     base.vehicle_path, base.cycle_path, base.schedule_path)
+    return RunInputs(vehicle or base.vehicle, cycle or base.cycle, schedule or base.schedule, base.vehicle_path, base.cycle_path, base.schedule_path)
 
 
 @pytest.fixture(scope="session")
@@ -81,6 +79,7 @@ def forbid(monkeypatch):
 
 # ----------------------------------------------------------------------------- runs shared between tests
 
+
 def shipped_case(*files: Path, slow_cycles=("long_haul_truck",)):
     """A pytest.param of shipped files (vehicle, cycle[, schedule]) for a test that calls shipped_run():
     tests of one vehicle × cycle go to one xdist worker (one group each, so the groups still spread
@@ -102,15 +101,21 @@ def _shipped_run(vehicle: Path, cycle: Path, schedule: Path, alpha_deg: float | 
     return run(_shipped_inputs(vehicle, cycle, schedule), alpha_deg=alpha_deg, dt_s=dt_s, write_log=False, stepping=stepping)
 
 
-def shipped_run(vehicle: Path = HD16T, cycle: Path | None = None, schedule: Path | None = None, *,
-                alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed") -> RunOutput:
+def shipped_run(
+    vehicle: Path = HD16T,
+    cycle: Path | None = None,
+    schedule: Path | None = None,
+    *,
+    alpha_deg: float | None = None,
+    dt_s: float = 1e-3,
+    stepping: str = "fixed",
+) -> RunOutput:
     """``run(load_inputs(vehicle, cycle, schedule), alpha_deg=..., dt_s=..., write_log=False)`` of files on
     disk, simulated once per test process: the golden tests, the energy audit and the physics tests
     ask for the same runs. The cycle and schedule default to the vehicle's. Each call gets its own
     copy of the summary; the SimResult is shared and must not be changed."""
     inputs = _shipped_inputs(vehicle, cycle, schedule)
-    out = _shipped_run(inputs.vehicle_path.resolve(), inputs.cycle_path.resolve(), inputs.schedule_path.resolve(), alpha_deg, dt_s,
-                       stepping)
+    out = _shipped_run(inputs.vehicle_path.resolve(), inputs.cycle_path.resolve(), inputs.schedule_path.resolve(), alpha_deg, dt_s, stepping)
     return dataclasses.replace(out, summary=copy.deepcopy(out.summary))
 
 
@@ -136,8 +141,7 @@ def assert_approx(actual, expected, *, rel: float | None = None, abs: float | No
     if not ok.all():
         bad = np.flatnonzero(~ok)
         i = bad[0]
-        raise AssertionError(f"{bad.size} of {a.size} values outside the tolerance; the first, at index {i}: "
-                             f"{a.flat[i]!r} != {e.flat[i]!r} ± {tol.flat[i]!r}")
+        raise AssertionError(f"{bad.size} of {a.size} values outside the tolerance; the first, at index {i}: {a.flat[i]!r} != {e.flat[i]!r} ± {tol.flat[i]!r}")
 
 
 def pytest_collection_modifyitems(config, items):

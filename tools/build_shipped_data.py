@@ -86,6 +86,7 @@ def grid_fuel_map(speeds, torques, fuel_gph, torque_axis):
 
 # ----------------------------------------------------------------------------- hd16t engine
 
+
 def hd16t_engine():
     fl = read(REF / "engine_vecto_generic_325kW_12.7L_full_load_motoring.csv")
     n_src, t_src, m_src = f(fl["engine_speed_rpm"]), f(fl["full_load_torque_Nm"]), f(fl["motoring_torque_Nm"])
@@ -200,8 +201,7 @@ def converter_doc(path: Path, scale: float, source: str, inertia: float):
     }
 
 
-PISTON = {"area_m2": 0.025, "mass_kg": 2.0, "spring_n_per_m": 2.0e5, "preload_n": 2500.0, "stroke_m": 0.002,
-          "fill_bar": 2.5, "fill_s": 0.15}
+PISTON = {"area_m2": 0.025, "mass_kg": 2.0, "spring_n_per_m": 2.0e5, "preload_n": 2500.0, "stroke_m": 0.002, "fill_bar": 2.5, "fill_s": 0.15}
 # flow restriction from the fill time: B_O = (P_fill·A − preload)·t_fill / stroke (MODEL.md §12)
 PISTON["damping"] = round((bar_to_pa(PISTON["fill_bar"]) * PISTON["area_m2"] - PISTON["preload_n"]) * PISTON["fill_s"] / PISTON["stroke_m"], -3)
 
@@ -262,8 +262,14 @@ def gearbox_doc(ratios, effs, source, c1_ratio, c2_ratio):
         "source": source + " " + CLUTCH_NOTE,
         "clutches": clutches,
         "gears": [{"ratio": g, "efficiency": e, "clutches": Flow(c)} for g, e, c in zip(ratios, effs, pattern)],
-        "shift": {"apply_delay_s": 0.05, "lock_slip_rpm": 8.0, "cos_c3": 0.05, "cos_c4_per_rpm": -0.01,
-                  "line_pressure_bar": 13.0, "power_on_min_pedal_pct": 5.0},
+        "shift": {
+            "apply_delay_s": 0.05,
+            "lock_slip_rpm": 8.0,
+            "cos_c3": 0.05,
+            "cos_c4_per_rpm": -0.01,
+            "line_pressure_bar": 13.0,
+            "power_on_min_pedal_pct": 5.0,
+        },
         "shift_profiles": SHIFT_PROFILES,
     }
 
@@ -422,11 +428,18 @@ def build_bus():
             "idle_governor": {"kp_nm_per_rpm": 10.0, "ki_nm_per_rpm_s": 30.0, "max_torque_nm": 300.0},
         },
         "torque_converter": converter_doc(
-            REF / "torque_converter_vecto_AT_TC_demo_bus_current.csv", 1.0,
-            f"VECTO AT-TC demo vehicle TorqueConverter.vtcc (current version), unscaled, with its drag points; {vecto}.", 0.5,
+            REF / "torque_converter_vecto_AT_TC_demo_bus_current.csv",
+            1.0,
+            f"VECTO AT-TC demo vehicle TorqueConverter.vtcc (current version), unscaled, with its drag points; {vecto}.",
+            0.5,
         ),
-        "gearbox": gearbox_doc([3.43, 2.01, 1.42, 1.00], [0.97, 0.97, 0.975, 0.98],
-                               "Ratios of the ZF 4HP590 (ADVISOR TX_ZF4HP590.m). Clutch torque ratios are estimates.", 2.0, 1.2),
+        "gearbox": gearbox_doc(
+            [3.43, 2.01, 1.42, 1.00],
+            [0.97, 0.97, 0.975, 0.98],
+            "Ratios of the ZF 4HP590 (ADVISOR TX_ZF4HP590.m). Clutch torque ratios are estimates.",
+            2.0,
+            1.2,
+        ),
         "final_drive": {"planetary_ratio": 1.0, "side_ratio": 4.33, "efficiency": 0.97},
         "body": {
             "source": "VECTO AT-TC demo city bus Vehicle.vveh (curb + loading), brake capability 0.6 g (estimate).",
@@ -450,8 +463,11 @@ CYCLES = {
     "hwfet": ("EPA Highway Fuel Economy Test", "epa"),
     "hd_udds": ("EPA Urban Dynamometer Driving Schedule for Heavy-Duty Vehicles (UDDSHDV, 'cycle D')", "cfr"),
     "nycc": ("EPA New York City Cycle", "cfr"),
-    "hhddt_cruise_smooth": ("Smoothed HHDDT-cruise-like trace shipped in FASTSim (not the CARB HHDDT Cruise schedule). Kept as shipped: "
-                            "its second sample is at 69.5 s, so the first 69.5 s interpolate from standstill to 0.89 m/s", "nrel"),
+    "hhddt_cruise_smooth": (
+        "Smoothed HHDDT-cruise-like trace shipped in FASTSim (not the CARB HHDDT Cruise schedule). Kept as shipped: "
+        "its second sample is at 69.5 s, so the first 69.5 s interpolate from standstill to 0.89 m/s",
+        "nrel",
+    ),
     "long_haul_truck": ("Long-haul truck day with road grade shipped in FASTSim (longHaulDriveCycle.csv); 83,042 s, 805 km", "nrel"),
 }
 
@@ -469,9 +485,11 @@ def build_cycles():
             w.writerows(rows[1:])
         if kind == "epa":
             lic = "US government data (EPA dynamometer driving schedules, 40 CFR 86 App. I / 40 CFR 600 App. I): public domain."
-            source = ("Values from FASTSim (NREL) resources, Apache-2.0 package; mph recovered and re-multiplied by exactly "
-                      "0.44704 (see shared/cycles-data/README.md)." + (" FTP-75 built from UDDS: rows 0-1369 then UDDS 1-505 "
-                                                                      "appended at 1370-1874; the 10-minute hot soak is omitted." if stem == "ftp75" else ""))
+            source = (
+                "Values from FASTSim (NREL) resources, Apache-2.0 package; mph recovered and re-multiplied by exactly "
+                "0.44704 (see shared/cycles-data/README.md)."
+                + (" FTP-75 built from UDDS: rows 0-1369 then UDDS 1-505 appended at 1370-1874; the 10-minute hot soak is omitted." if stem == "ftp75" else "")
+            )
         elif kind == "cfr":
             lic = "US government data (EPA schedule files), public domain."
             source = "EPA published schedule file (huddscol.txt / nycccol.txt), mph × 0.44704, checked row by row against ADVISOR's copy."

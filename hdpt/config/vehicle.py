@@ -68,8 +68,7 @@ class FuelMap(Spec):
     fuel_g_per_s, one row per grid point, every speed × torque combination present).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False,
-                              json_schema_extra=_columns_optional_in_schema)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False, json_schema_extra=_columns_optional_in_schema)
 
     csv: str | None = Field(None, description="Long-format CSV (speed_rpm, torque_nm, fuel_g_per_s) holding the grid")
     source: str = Field("", description="Where the numbers come from and how they were scaled")
@@ -79,9 +78,7 @@ class FuelMap(Spec):
     bsfc_g_per_kwh: list[list[float]] | None = Field(
         None, description="Brake-specific fuel consumption, g/kWh, one row per speed, for torque > 0 (the first column, at 0 N·m, is ignored)"
     )
-    zero_torque_fuel_g_per_s: list[float] | None = Field(
-        None, description="Fuel flow at 0 N·m per speed, g/s; required with bsfc_g_per_kwh"
-    )
+    zero_torque_fuel_g_per_s: list[float] | None = Field(None, description="Fuel flow at 0 N·m per speed, g/s; required with bsfc_g_per_kwh")
 
     @model_validator(mode="before")
     @classmethod
@@ -101,8 +98,7 @@ class FuelMap(Spec):
             hole = next(((n, t) for n in speeds for t in torques if (n, t) not in grid), None)
             what = f"no row for {hole[0]:g} rpm, {hole[1]:g} N·m" if hole else "some speed × torque rows repeat"
             raise ValueError(f"{rel}: not a full grid of {len(speeds)} speeds × {len(torques)} torques ({what})")
-        return {**data, "speed_rpm": speeds, "torque_nm": torques,
-                "fuel_g_per_s": [[grid[(n, t)] for t in torques] for n in speeds]}
+        return {**data, "speed_rpm": speeds, "torque_nm": torques, "fuel_g_per_s": [[grid[(n, t)] for t in torques] for n in speeds]}
 
     @model_validator(mode="after")
     def _check(self):
@@ -125,8 +121,7 @@ class FuelMap(Spec):
                 raise at_key(f"{name}.{i}", f"{name} row {i} has a negative or non-finite value")
             limit = 1000.0 if name == "fuel_g_per_s" else 5000.0
             if any(v > limit for v in vals):
-                raise at_key(f"{name}.{i}", f"{name} row {i} has a value above {limit:g} (no engine burns that much: "
-                             "check the unit)")
+                raise at_key(f"{name}.{i}", f"{name} row {i} has a value above {limit:g} (no engine burns that much: check the unit)")
         if self.bsfc_g_per_kwh is not None:
             z = self.zero_torque_fuel_g_per_s
             if z is None or len(z) != len(self.speed_rpm):
@@ -178,8 +173,7 @@ class Engine(Spec):
         "lag limits torque rises (boost build-up) and a lower command acts at once (injection cut)",
     )
     fuel_map: FuelMap = Field(..., description="Steady-state fuel map")
-    accessory_load: AccessoryLoad | None = Field(
-        None, description="Accessory load T_aux of eq 1 (burns fuel at idle and on the road); absent = none")
+    accessory_load: AccessoryLoad | None = Field(None, description="Accessory load T_aux of eq 1 (burns fuel at idle and on the road); absent = none")
     fuel_density_kg_per_l: float = Field(0.832, gt=0.5, lt=1.2, description="Fuel density, kg/L (diesel 0.832)")
     fuel_lhv_mj_per_kg: float = Field(42.7, gt=10, lt=130, description="Fuel lower heating value, MJ/kg")
 
@@ -187,15 +181,19 @@ class Engine(Spec):
     def _check(self):
         fl = self.full_load
         if fl.torque_nm[-1] != 0.0:
-            raise at_key(f"full_load.torque_nm.{len(fl.torque_nm) - 1}",
-                         "full_load.torque_nm must end at 0 N·m (high idle), so full throttle cannot over-speed the engine")
+            raise at_key(
+                f"full_load.torque_nm.{len(fl.torque_nm) - 1}",
+                "full_load.torque_nm must end at 0 N·m (high idle), so full throttle cannot over-speed the engine",
+            )
         if min(fl.torque_nm[:-1]) <= 0:
             raise ValueError("full_load.torque_nm must be > 0 below high idle")
         if self.motoring is not None and max(self.motoring.torque_nm) > 0:
             raise ValueError("motoring.torque_nm must be <= 0 N·m")
         if self.stall_speed_rpm >= self.idle_speed_rpm:
-            raise at_key("stall_speed_rpm", f"stall_speed_rpm = {self.stall_speed_rpm:g} must be below idle_speed_rpm = "
-                         f"{self.idle_speed_rpm:g}: the engine would count as stalled at idle")
+            raise at_key(
+                "stall_speed_rpm",
+                f"stall_speed_rpm = {self.stall_speed_rpm:g} must be below idle_speed_rpm = {self.idle_speed_rpm:g}: the engine would count as stalled at idle",
+            )
         if not fl.speed_rpm[0] <= self.idle_speed_rpm < fl.speed_rpm[-1]:
             raise ValueError("idle_speed_rpm must lie inside the full_load speed range")
         pmax = w_to_kw(max(rpm_to_radps(n) * t for n, t in zip(fl.speed_rpm, fl.torque_nm)))
@@ -218,9 +216,7 @@ class EngineController(Spec):
     """Throttle table with slope angle α (MODEL.md §3, eq 25–28) and idle governor."""
 
     alpha_deg: float = Field(..., gt=0, lt=90, description="Throttle slope angle α, degrees (0 < α < 90)")
-    alpha_scale_nm_per_rpm: float = Field(
-        1.0, gt=0, description="tan α is read in N·m per rpm times this scale (fixes the plot axes' aspect)"
-    )
+    alpha_scale_nm_per_rpm: float = Field(1.0, gt=0, description="tan α is read in N·m per rpm times this scale (fixes the plot axes' aspect)")
     idle_governor: IdleGovernor = Field(default_factory=IdleGovernor, description="Idle speed governor")
 
 
@@ -267,9 +263,7 @@ class TorqueConverter(CsvBacked):
 
     csv: str | None = Field(None, description="CSV file with the table columns")
     source: str = Field("", description="Where the curve comes from and how it was scaled")
-    capacity_form: Literal["reference_torque", "performance_factor", "k_factor"] = Field(
-        ..., description="Which capacity column the table uses"
-    )
+    capacity_form: Literal["reference_torque", "performance_factor", "k_factor"] = Field(..., description="Which capacity column the table uses")
     speed_ratio: list[float] = Field(..., min_length=3, description="Speed ratio axis, strictly increasing from 0")
     torque_ratio: list[float] = Field(..., min_length=3, description="Torque ratio K(i) = T_t/T_p")
     input_torque_at_reference_nm: list[float] | None = Field(None, description="Pump torque at reference speed, N·m")
@@ -324,9 +318,12 @@ class TorqueConverter(CsvBacked):
             if i > 1.0 and self.speed_ratio[row - 1] == 1.0:
                 row -= 1  # just above coupling: it is K(1) that must change
             side = "exceeds 1 below" if i < 1.0 else "is below 1 above"
-            raise at_key(f"torque_ratio.{row}", f"the interpolated curve creates energy: efficiency K·i = {eff:.4f} {side} "
-                         f"speed ratio 1 at i = {i:.4f} (next to row {row}); K·i must be <= 1 for i < 1 "
-                         "and >= 1 for i > 1 on every segment, so K(1) must be 1 where the capacity is not zero")
+            raise at_key(
+                f"torque_ratio.{row}",
+                f"the interpolated curve creates energy: efficiency K·i = {eff:.4f} {side} "
+                f"speed ratio 1 at i = {i:.4f} (next to row {row}); K·i must be <= 1 for i < 1 "
+                "and >= 1 for i > 1 on every segment, so K(1) must be 1 where the capacity is not zero",
+            )
         return self
 
 
@@ -360,9 +357,12 @@ class Clutch(Spec):
     piston_area_m2: float = Field(..., gt=0, lt=1, description="Piston area A_P, m²")
     piston_mass_kg: float = Field(..., gt=0, lt=100, description="Piston mass m_P, kg (only checked: the flow-limited piston must be over-damped)")
     piston_damping_n_s_per_m: float = Field(
-        ..., gt=0, lt=1e9,
+        ...,
+        gt=0,
+        lt=1e9,
         description="Flow restriction B_O of feed orifice and chamber, N·s/m: sets the fill time, "
-        "B_O ≈ (P_fill·A_P − preload)·t_fill / stroke (of order 1e5–1e6 for a 0.1–0.3 s fill)")
+        "B_O ≈ (P_fill·A_P − preload)·t_fill / stroke (of order 1e5–1e6 for a 0.1–0.3 s fill)",
+    )
     spring_rate_n_per_m: float = Field(..., gt=0, description="Return-spring rate k_S, N/m")
     spring_preload_n: float = Field(0.0, ge=0, description="Return-spring force at the released stop x_0, N")
     stroke_m: float = Field(..., gt=0, lt=0.05, description="Piston travel from released stop x_0 to plate contact x_1, m")
@@ -376,10 +376,13 @@ class Clutch(Spec):
         zeta = self.piston_damping_n_s_per_m / (2.0 * math.sqrt(self.spring_rate_n_per_m * self.piston_mass_kg))
         if zeta < MIN_PISTON_DAMPING_RATIO:
             need = MIN_PISTON_DAMPING_RATIO * 2.0 * math.sqrt(self.spring_rate_n_per_m * self.piston_mass_kg)
-            raise at_key("piston_damping_n_s_per_m", f"damping ratio {zeta:.2f}: hdpt models the piston as flow-limited "
-                         f"(over-damped, first order), which needs a damping ratio >= {MIN_PISTON_DAMPING_RATIO:g}, i.e. "
-                         f"B_O >= {need:.0f} N·s/m; a real feed orifice gives B_O ≈ (P_fill·A_P − preload)·t_fill / stroke, "
-                         "of order 1e5–1e6 N·s/m for a 0.1–0.3 s fill")
+            raise at_key(
+                "piston_damping_n_s_per_m",
+                f"damping ratio {zeta:.2f}: hdpt models the piston as flow-limited "
+                f"(over-damped, first order), which needs a damping ratio >= {MIN_PISTON_DAMPING_RATIO:g}, i.e. "
+                f"B_O >= {need:.0f} N·s/m; a real feed orifice gives B_O ≈ (P_fill·A_P − preload)·t_fill / stroke, "
+                "of order 1e5–1e6 N·s/m for a 0.1–0.3 s fill",
+            )
         return self
 
 
@@ -400,7 +403,8 @@ class ShiftTiming(Spec):
     cos_c4_per_rpm: float = Field(-0.01, lt=0, gt=-10, description="Slip-damping exponent c_4 of coS, per rpm (< 0)")
     line_pressure_bar: float = Field(13.0, gt=0, le=40, description="Pressure on the engaged clutches once a shift has locked, bar")
     power_on_min_pedal_pct: float = Field(
-        5.0, ge=0, le=100, description="A shift commanded with the accelerator at or above this is power-on, below it coast, %")
+        5.0, ge=0, le=100, description="A shift commanded with the accelerator at or above this is power-on, below it coast, %"
+    )
 
 
 SHIFT_TYPES = ("power_on_upshift", "coast_upshift", "power_on_downshift", "coast_downshift")
@@ -413,8 +417,8 @@ class ShiftProfiles(Spec):
     coast_upshift: PressureProfile = Field(..., description="Upshift with the accelerator released")
     power_on_downshift: PressureProfile = Field(..., description="Kick-down: the converter speeds the turbine up, the clutch catches it")
     coast_downshift: PressureProfile = Field(
-        ..., description="Zero-pedal downshift: the clutch speeds the turbine up from the vehicle's kinetic energy, "
-        "so it should slip long and gently")
+        ..., description="Zero-pedal downshift: the clutch speeds the turbine up from the vehicle's kinetic energy, so it should slip long and gently"
+    )
 
 
 class Gearbox(Spec):
@@ -439,9 +443,12 @@ class Gearbox(Spec):
             for kind in SHIFT_TYPES:
                 p_end = bar_to_pa(getattr(self.shift_profiles, kind).pressure_bar[-1])
                 if p_end * c.piston_area_m2 <= touch_n:
-                    raise at_key(f"shift_profiles.{kind}.pressure_bar", f"its last pressure {pa_to_bar(p_end):g} bar cannot close clutch "
-                                 f"{name}: the piston needs more than {pa_to_bar(touch_n / c.piston_area_m2):.2f} bar to reach the plates "
-                                 f"(preload + spring at full stroke over the piston area)")
+                    raise at_key(
+                        f"shift_profiles.{kind}.pressure_bar",
+                        f"its last pressure {pa_to_bar(p_end):g} bar cannot close clutch "
+                        f"{name}: the piston needs more than {pa_to_bar(touch_n / c.piston_area_m2):.2f} bar to reach the plates "
+                        f"(preload + spring at full stroke over the piston area)",
+                    )
         for gi, g in enumerate(self.gears):
             for cname in g.clutches:
                 if cname not in self.clutches:
@@ -478,7 +485,8 @@ class Body(Spec):
     wheel_inertia_kgm2: float = Field(..., ge=0, lt=1000, description="Sum of axle and wheel inertias, kg·m²")
     max_brake_force_n: float | None = Field(None, gt=0, lt=1e7, description="Service brake force at full pedal, N (or give max_brake_deceleration_mps2)")
     max_brake_deceleration_mps2: float | None = Field(
-        None, gt=0.5, le=12, description="Service brake capability at full pedal as a deceleration, m/s² (force = this × mass; 0.6 g = 5.886)")
+        None, gt=0.5, le=12, description="Service brake capability at full pedal as a deceleration, m/s² (force = this × mass; 0.6 g = 5.886)"
+    )
     gravity_mps2: float = Field(9.81, gt=9.7, lt=9.9, description="Gravitational acceleration, m/s²")
 
     @model_validator(mode="after")
@@ -514,11 +522,17 @@ class Driver(Spec):
     throttle_rate_per_s: float = Field(2.5, gt=0, le=100, description="Fastest accelerator pedal movement, full travel per s")
     brake_rate_per_s: float = Field(4.0, gt=0, le=100, description="Fastest brake pedal movement, full travel per s")
     handover_band: float = Field(
-        0.05, ge=0, le=0.5, description="Hysteresis of the pedal hand-over: the foot moves to the brake once the demand is "
-        "below −band and back to the accelerator once it is above +band (demand in pedal fractions)")
+        0.05,
+        ge=0,
+        le=0.5,
+        description="Hysteresis of the pedal hand-over: the foot moves to the brake once the demand is "
+        "below −band and back to the accelerator once it is above +band (demand in pedal fractions)",
+    )
     hill_hold: bool = Field(
-        True, description="At a stop the brake holds the vehicle, and at launch it is released only once the drive force "
-        "holds it against the grade (as a driver with a hill-start aid does): no roll-back")
+        True,
+        description="At a stop the brake holds the vehicle, and at launch it is released only once the drive force "
+        "holds it against the grade (as a driver with a hill-start aid does): no roll-back",
+    )
 
 
 class Vehicle(Spec):
@@ -547,10 +561,13 @@ class Vehicle(Spec):
             t_aux = kw_to_w(p_idle) / rpm_to_radps(idle)
             t_gov = self.engine_controller.idle_governor.max_torque_nm
             if t_aux >= 0.5 * t_gov:
-                raise at_key("engine.accessory_load.power_kw", f"the accessories take {t_aux:.0f} N·m at idle "
-                             f"({p_idle:g} kW at {idle:g} rpm), more than half of what the idle governor may add "
-                             f"(engine_controller.idle_governor.max_torque_nm = {t_gov:g} N·m): the engine would stall "
-                             "at idle in gear; raise the governor's limit or lower the load")
+                raise at_key(
+                    "engine.accessory_load.power_kw",
+                    f"the accessories take {t_aux:.0f} N·m at idle "
+                    f"({p_idle:g} kW at {idle:g} rpm), more than half of what the idle governor may add "
+                    f"(engine_controller.idle_governor.max_torque_nm = {t_gov:g} N·m): the engine would stall "
+                    "at idle in gear; raise the governor's limit or lower the load",
+                )
         if self.torque_converter.lockup is not None:
             n = len(self.gearbox.gears)
             for g in self.torque_converter.lockup.gears:

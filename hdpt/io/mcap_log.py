@@ -60,8 +60,8 @@ class FastWriter(Writer):
         if cb is None or stats is None or not hasattr(self, "_Writer__maybe_finalize_chunk"):
             ends = np.append(offsets[1:], len(block))
             for off, end, t, cid in zip(offsets.tolist(), ends.tolist(), times_ns.tolist(), channel_ids.tolist()):
-                seq = int.from_bytes(block[off + 11:off + 15], "little")
-                self.add_message(cid, log_time=t, data=block[off + 31:end], publish_time=t, sequence=seq)
+                seq = int.from_bytes(block[off + 11 : off + 15], "little")
+                self.add_message(cid, log_time=t, data=block[off + 31 : end], publish_time=t, sequence=seq)
             return
         buf = cb.record_writer._buffer
         base = buf.tell()
@@ -107,8 +107,12 @@ LOG_SCHEMA = {
             "title": "foxglove.LogLevel",
             "description": "Log level",
             "oneOf": [
-                {"title": "UNKNOWN", "const": 0}, {"title": "DEBUG", "const": 1}, {"title": "INFO", "const": 2},
-                {"title": "WARNING", "const": 3}, {"title": "ERROR", "const": 4}, {"title": "FATAL", "const": 5},
+                {"title": "UNKNOWN", "const": 0},
+                {"title": "DEBUG", "const": 1},
+                {"title": "INFO", "const": 2},
+                {"title": "WARNING", "const": 3},
+                {"title": "ERROR", "const": 4},
+                {"title": "FATAL", "const": 5},
             ],
         },
         "message": {"type": "string", "description": "Log message"},
@@ -128,10 +132,7 @@ def channel_schema(topic: str, clutches: tuple[str, ...]) -> dict:
         props["clutches"] = {
             "type": "object",
             "description": "Per-clutch piston and friction state",
-            "properties": {
-                c: {"type": "object", "properties": {f: {"type": t, "description": d} for f, t, d in CLUTCH_FIELDS}}
-                for c in clutches
-            },
+            "properties": {c: {"type": "object", "properties": {f: {"type": t, "description": d} for f, t, d in CLUTCH_FIELDS}} for c in clutches},
         }
     return {"title": f"hdpt{topic.replace('/', '.')}", "type": "object", "properties": props}
 
@@ -163,15 +164,13 @@ def _layout(clutches: tuple[str, ...]):
         lits.extend(p.encode() for p in pieces)
         first.append(len(cols))
     lit_off = np.cumsum([0] + [len(b) for b in lits]).astype(np.int64)
-    return (np.array(first, np.int64), np.array(cols, np.int64), np.array(kinds, np.int64),
-            np.frombuffer(b"".join(lits), np.uint8).copy(), lit_off)
+    return (np.array(first, np.int64), np.array(cols, np.int64), np.array(kinds, np.int64), np.frombuffer(b"".join(lits), np.uint8).copy(), lit_off)
 
 
 class RunLog:
     """Streams one run into an MCAP file. Use ``write_rows`` per kernel segment, then ``finish``."""
 
-    def __init__(self, stream: BinaryIO, *, start_ns: int, clutches: tuple[str, ...], config: dict[str, dict],
-                 run_metadata: dict[str, str]):
+    def __init__(self, stream: BinaryIO, *, start_ns: int, clutches: tuple[str, ...], config: dict[str, dict], run_metadata: dict[str, str]):
         self.stream = stream
         self.start_ns = int(start_ns)
         self.clutches = clutches
@@ -180,7 +179,8 @@ class RunLog:
         ids = []
         for topic in CHANNELS:
             sid = self.w.register_schema(
-                name=f"hdpt{topic.replace('/', '.')}", encoding="jsonschema",
+                name=f"hdpt{topic.replace('/', '.')}",
+                encoding="jsonschema",
                 data=json.dumps(channel_schema(topic, clutches)).encode(),
             )
             ids.append(self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid))
@@ -191,8 +191,13 @@ class RunLog:
         self.events_channel = self.w.register_channel(topic="/events", message_encoding="json", schema_id=sid)
         self.w.add_metadata("run_config", run_metadata)
         for name, doc in config.items():
-            self.w.add_attachment(create_time=self.start_ns, log_time=self.start_ns, name=f"{name}.json",
-                                  media_type="application/json", data=json.dumps(doc, indent=1, allow_nan=False).encode())
+            self.w.add_attachment(
+                create_time=self.start_ns,
+                log_time=self.start_ns,
+                name=f"{name}.json",
+                media_type="application/json",
+                data=json.dumps(doc, indent=1, allow_nan=False).encode(),
+            )
         self.seq = 0
         self.last_ns = self.start_ns
 
@@ -201,8 +206,7 @@ class RunLog:
 
     def event(self, t_s: float, level: int, message: str, name: str = "hdpt") -> None:
         ns = max(self._ns(t_s), self.last_ns)
-        msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level,
-               "message": message, "name": name, "file": "", "line": 0}
+        msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": message, "name": name, "file": "", "line": 0}
         self.w.add_message(self.events_channel, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
         self.last_ns = ns
 
@@ -224,13 +228,14 @@ class RunLog:
         first, cols, kinds, lit, lit_off = self.layout
         nch = len(self.channel_ids)
         for b0 in range(0, rows.shape[0], batch):
-            sub = np.ascontiguousarray(rows[b0:b0 + batch])
+            sub = np.ascontiguousarray(rows[b0 : b0 + batch])
             n = sub.shape[0]
             buf = np.empty(self.max_row_bytes * n, np.uint8)
             rec_off = np.empty(n * nch, np.int64)
             rec_ns = np.empty(n, np.int64)
-            used, bad = call_rebuilding(encode_rows, sub, LOG.time_s, self.start_ns, self.seq, self.channel_ids, first, cols,
-                                        kinds, lit, lit_off, buf, rec_off, rec_ns)
+            used, bad = call_rebuilding(
+                encode_rows, sub, LOG.time_s, self.start_ns, self.seq, self.channel_ids, first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns
+            )
             if bad:
                 raise ValueError(f"{bad} non-finite values in log rows near t = {sub[0, LOG.time_s]:.3f} s")
             self.w.add_records(buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n))

@@ -82,8 +82,28 @@ def _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, spd_signal_r
 
 
 @inlined
-def target_gear(p, up, down, l_pedal, l_up, l_down, l_len, gear, spd_mps, pedal, spd_turbine_radps,
-                spd_engine_radps, time_in_gear_s, spd_out_radps, ratios, effs, fl_axis, fl_trq, wheel_factor, frc_road_n):
+def target_gear(
+    p,
+    up,
+    down,
+    l_pedal,
+    l_up,
+    l_down,
+    l_len,
+    gear,
+    spd_mps,
+    pedal,
+    spd_turbine_radps,
+    spd_engine_radps,
+    time_in_gear_s,
+    spd_out_radps,
+    ratios,
+    effs,
+    fl_axis,
+    fl_trq,
+    wheel_factor,
+    frc_road_n,
+):
     """The gear to shift to (0-based), or ``gear`` to stay. ``spd_out_radps`` is the gearbox output speed.
 
     ``effs``, ``fl_axis``, ``fl_trq``, ``wheel_factor`` and ``frc_road_n`` feed the grade logic
@@ -106,8 +126,11 @@ def target_gear(p, up, down, l_pedal, l_up, l_down, l_len, gear, spd_mps, pedal,
         while 0 <= g + step < p.n_gears:
             sig_g = sig * ratios[g] / ratios[gear]
             nxt_in = spd_out_radps * ratios[g + step]
-            if step > 0 and _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, sig_g, nxt_in) and \
-                    can_hold(p, fl_axis, fl_trq, ratios[g + 1], effs[g + 1], wheel_factor, nxt_in, frc_road_n):
+            if (
+                step > 0
+                and _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, sig_g, nxt_in)
+                and can_hold(p, fl_axis, fl_trq, ratios[g + 1], effs[g + 1], wheel_factor, nxt_in, frc_road_n)
+            ):
                 g += 1
             elif step < 0 and _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, sig_g, nxt_in):
                 g -= 1

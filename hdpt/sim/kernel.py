@@ -188,8 +188,7 @@ def phase_driver(P, x, s, acc, w, t, dt):
     a_pv = (at(cyc_v, i_hi, f_hi) - at(cyc_v, i_lo, f_lo)) / FF_SPAN_S
     v = x[X.spd_vehicle]
     foot_before = s[S.foot]
-    thr, brk, x[X.int_driver], s[S.foot] = pedals(P.drv, v_pv, a_pv, v, x[X.int_driver], s[S.foot], x[X.pedal_throttle],
-                                                  x[X.pedal_brake], dt)
+    thr, brk, x[X.int_driver], s[S.foot] = pedals(P.drv, v_pv, a_pv, v, x[X.int_driver], s[S.foot], x[X.pedal_throttle], x[X.pedal_brake], dt)
     x[X.pedal_throttle] = thr
     x[X.pedal_brake] = brk
     if s[S.foot] != foot_before:
@@ -219,8 +218,7 @@ def phase_engine_control(P, x, s, w, dt, coarse):
     """
     eng = P.eng
     w_e = x[X.spd_engine]
-    t_full, t_mot, tau, p_aux, s[S.h_eng] = curves(eng.spd_axis_radps, eng.trq_full_nm, eng.trq_motor_nm, eng.tau_s,
-                                                   eng.aux_pwr_w, w_e, s[S.h_eng])
+    t_full, t_mot, tau, p_aux, s[S.h_eng] = curves(eng.spd_axis_radps, eng.trq_full_nm, eng.trq_motor_nm, eng.tau_s, eng.aux_pwr_w, w_e, s[S.h_eng])
     t_aux = accessory_torque(p_aux, w_e, eng.spd_idle_radps)
     t_cmd, t_gov, x[X.int_governor] = torque_command(P.ctl, x[X.pedal_throttle], w_e, t_full, t_mot, x[X.int_governor], dt)
     # eq 29's lag models boost build-up; the idle governor's small torque needs no boost, so it
@@ -240,8 +238,9 @@ def phase_engine_control(P, x, s, w, dt, coarse):
     mdot = 0.0
     outside = False
     if not fuel_cut:
-        mdot, outside, s[S.h_fmn], s[S.h_fmt] = fuel_rate(eng.fm_spd_radps, eng.fm_trq_nm, eng.fm_fuel_kgps, eng.fm_tol_spd_radps,
-                                                          eng.fm_tol_trq_nm, w_e, t_e, t_mot, s[S.h_fmn], s[S.h_fmt])
+        mdot, outside, s[S.h_fmn], s[S.h_fmt] = fuel_rate(
+            eng.fm_spd_radps, eng.fm_trq_nm, eng.fm_fuel_kgps, eng.fm_tol_spd_radps, eng.fm_tol_trq_nm, w_e, t_e, t_mot, s[S.h_fmn], s[S.h_fmt]
+        )
     w[LOG.spd_engine_radps] = w_e
     w[LOG.trq_engine_nm] = t_e
     w[LOG.trq_command_nm] = t_cmd
@@ -264,8 +263,7 @@ def phase_converter(P, x, s, w):
         t_t = 0.0
         sr = 1.0
     else:
-        t_p, t_t, sr, s[S.h_tc] = torques(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, x[X.spd_engine], w_t,
-                                          s[S.h_tc])
+        t_p, t_t, sr, s[S.h_tc] = torques(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, x[X.spd_engine], w_t, s[S.h_tc])
     w[LOG.speed_ratio] = sr
     w[LOG.trq_pump_nm] = t_p
     w[LOG.trq_turbine_nm] = t_t
@@ -311,10 +309,28 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
         eng = P.eng
         veh = P.veh
         w_out = x[X.spd_vehicle] * veh.final_ratio / veh.wheel_radius_m
-        tgt = target_gear(sch, sch.up_radps, sch.down_radps, sch.line_pedal, sch.line_up_mps, sch.line_down_mps, sch.line_len,
-                          gear, x[X.spd_vehicle], thr, x[X.spd_turbine], x[X.spd_engine], x[X.time_in_gear], w_out, gb.ratio,
-                          gb.efficiency, eng.spd_axis_radps, eng.trq_full_nm, veh.final_ratio * veh.final_eff / veh.wheel_radius_m,
-                          f_road)
+        tgt = target_gear(
+            sch,
+            sch.up_radps,
+            sch.down_radps,
+            sch.line_pedal,
+            sch.line_up_mps,
+            sch.line_down_mps,
+            sch.line_len,
+            gear,
+            x[X.spd_vehicle],
+            thr,
+            x[X.spd_turbine],
+            x[X.spd_engine],
+            x[X.time_in_gear],
+            w_out,
+            gb.ratio,
+            gb.efficiency,
+            eng.spd_axis_radps,
+            eng.trq_full_nm,
+            veh.final_ratio * veh.final_eff / veh.wheel_radius_m,
+            f_road,
+        )
         if tgt != gear and coarse:
             x[X.fine_until] = t + dt + 0.5 * P.dt_s
         elif tgt != gear:
@@ -368,8 +384,11 @@ def phase_clutches(P, x, s, w, dt):
         j = N_X + N_XC * c + XC.piston_pos
         if s[N_S + N_SC * c + SC.cmd] == 1:
             prof = s[N_S + N_SC * c + SC.profile]
-            pc = gb.line_pressure_pa if prof == PROFILE_LINE else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len,
-                                                                                   prof, x[j + XC.time_since_fill])
+            pc = (
+                gb.line_pressure_pa
+                if prof == PROFILE_LINE
+                else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, prof, x[j + XC.time_since_fill])
+            )
             x[j + XC.time_since_fill] += dt
         x[j] = piston_step(cl, c, pc, x[j])
         w[N_LOG + N_LOGC * c + LOGC.pressure_pa] = pc
@@ -620,8 +639,35 @@ def phase_hill_hold(P, s, v_new, f_w, f_grade):
 
 
 @inlined
-def phase_accumulate(P, x, s, acc, w, ev, t, dt, k_filt, gear, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w, ratio_used,
-                     t_stage, p_clutch, e_clutch, e_snap, outside):
+def phase_accumulate(
+    P,
+    x,
+    s,
+    acc,
+    w,
+    ev,
+    t,
+    dt,
+    k_filt,
+    gear,
+    locked_up,
+    t_p,
+    t_t,
+    t_aux,
+    v_mid,
+    w_t_mid,
+    w_e_mid,
+    fric,
+    acc_v,
+    t_go,
+    f_w,
+    ratio_used,
+    t_stage,
+    p_clutch,
+    e_clutch,
+    e_snap,
+    outside,
+):
     """11. Energies, losses and their signs, tracking, the fuel map's edges, shift quality.
 
     Energies use the mid-step speeds of the drive (before a lock snap, whose loss is booked as
@@ -776,8 +822,13 @@ def steps_to_take(P, x, s, w, k, k1, t):
         return 1  # launching: the brake lets go, the converter takes the load, the vehicle breaks away
     tc = P.tc
     gear = s[S.gear]
-    if (P.lockup_enabled == 1 and s[S.lockup] == 0 and tc.lockup_gear_mask[gear] == 1 and w[LOG.speed_ratio] > tc.lockup_min_ratio - LOCKUP_NEAR
-            and x[X.spd_engine] > tc.lockup_min_spd_radps * (1.0 - LOCKUP_NEAR)):
+    if (
+        P.lockup_enabled == 1
+        and s[S.lockup] == 0
+        and tc.lockup_gear_mask[gear] == 1
+        and w[LOG.speed_ratio] > tc.lockup_min_ratio - LOCKUP_NEAR
+        and x[X.spd_engine] > tc.lockup_min_spd_radps * (1.0 - LOCKUP_NEAR)
+    ):
         return 1  # about to lock up
     cl = P.gb.cl
     for c in range(cl.shape[0]):
@@ -811,10 +862,28 @@ def shift_ahead(P, x, s, w, horizon_s):
     scale = v_p / v if v > 0.1 else 1.0
     gear = s[S.gear]
     w_out = v_p * veh.final_ratio / veh.wheel_radius_m
-    tgt = target_gear(sch, sch.up_radps, sch.down_radps, sch.line_pedal, sch.line_up_mps, sch.line_down_mps, sch.line_len,
-                      gear, v_p, x[X.pedal_throttle], x[X.spd_turbine] * scale, x[X.spd_engine] * scale, x[X.time_in_gear] + horizon_s,
-                      w_out, gb.ratio, gb.efficiency, eng.spd_axis_radps, eng.trq_full_nm,
-                      veh.final_ratio * veh.final_eff / veh.wheel_radius_m, w[LOG.frc_grade_n] + w[LOG.frc_rolling_n] + w[LOG.frc_aero_n])
+    tgt = target_gear(
+        sch,
+        sch.up_radps,
+        sch.down_radps,
+        sch.line_pedal,
+        sch.line_up_mps,
+        sch.line_down_mps,
+        sch.line_len,
+        gear,
+        v_p,
+        x[X.pedal_throttle],
+        x[X.spd_turbine] * scale,
+        x[X.spd_engine] * scale,
+        x[X.time_in_gear] + horizon_s,
+        w_out,
+        gb.ratio,
+        gb.efficiency,
+        eng.spd_axis_radps,
+        eng.trq_full_nm,
+        veh.final_ratio * veh.final_eff / veh.wheel_radius_m,
+        w[LOG.frc_grade_n] + w[LOG.frc_rolling_n] + w[LOG.frc_aero_n],
+    )
     return tgt != gear
 
 
@@ -882,16 +951,19 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
             t_t = 0.5 * (t_t + t_t_end)  # the turbine drives the vehicle with the step's mean torque
         if locked:
             v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio_used, t_stage = drive_locked(
-                P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_aero, f_brake)
+                P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_aero, f_brake
+            )
             v_mid = 0.5 * (x[X.spd_vehicle] + v_new)
         else:
             v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio_used, t_stage, slip, p_clutch, e_clutch, e_snap, v_mid = drive_slipping(
-                P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake)
+                P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake
+            )
         w_t_mid = 0.5 * (x[X.spd_turbine] + w_t_new)
         w[LOG.trq_gearbox_in_nm] = t_in
         w[LOG.spd_slip_radps] = slip
-        w_e_new, t_e_new = phase_engine(P, x, s, dt, coarse, locked_up, w_t_new, w_e_implicit, t_e, w[LOG.trq_command_nm], t_p, t_mot,
-                                        tau, t_aux, w[LOG.trq_full_load_nm])
+        w_e_new, t_e_new = phase_engine(
+            P, x, s, dt, coarse, locked_up, w_t_new, w_e_implicit, t_e, w[LOG.trq_command_nm], t_p, t_mot, tau, t_aux, w[LOG.trq_full_load_nm]
+        )
         w_e_mid = 0.5 * (x[X.spd_engine] + w_e_new)
         if coarse and not locked_up:
             # the load the engine actually met over the long step (pump, and the governor's
@@ -900,8 +972,35 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
         v_new, w_t_new, w_e_new, e_lock = phase_lockup(P, x, s, ev, t, w[LOG.speed_ratio], v_new, w_t_new, w_e_new)
         e_snap += e_lock
         phase_hill_hold(P, s, v_new, f_w, f_grade)
-        strict_fault = phase_accumulate(P, x, s, acc, w, ev, t, dt, k_filt, gear, locked_up, t_p, t_t, t_aux, v_mid, w_t_mid, w_e_mid, fric, acc_v, t_go, f_w,
-                                        ratio_used, t_stage, p_clutch, e_clutch, e_snap, w[LOG.fuel_map_outside] == 1.0)
+        strict_fault = phase_accumulate(
+            P,
+            x,
+            s,
+            acc,
+            w,
+            ev,
+            t,
+            dt,
+            k_filt,
+            gear,
+            locked_up,
+            t_p,
+            t_t,
+            t_aux,
+            v_mid,
+            w_t_mid,
+            w_e_mid,
+            fric,
+            acc_v,
+            t_go,
+            f_w,
+            ratio_used,
+            t_stage,
+            p_clutch,
+            e_clutch,
+            e_snap,
+            w[LOG.fuel_map_outside] == 1.0,
+        )
         row, to_log = write_log_rows(log, row, w, width, to_log, m, every, P.t0_s, dt_fine, k)
         if strict_fault == 1:
             s[S.fault_step] = k

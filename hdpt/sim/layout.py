@@ -222,8 +222,7 @@ class LOG(LogSlots):
     gear = "/gearbox", "1", "Engaged gear (the from-gear during a shift)", _I
     gear_target = "/gearbox", "1", "Target gear", _I
     shift_phase = "/gearbox", "1", "0 in gear, 1 releasing, 2 filling / slipping", _I
-    shift_type = "/gearbox", "1", ("During a shift: 0 power-on upshift, 1 coast upshift, 2 power-on downshift, "
-                                   "3 coast downshift; −1 in gear"), _I
+    shift_type = "/gearbox", "1", ("During a shift: 0 power-on upshift, 1 coast upshift, 2 power-on downshift, 3 coast downshift; −1 in gear"), _I
     trq_gearbox_in_nm = "/gearbox", "N·m", "Torque carried by the clutches, referred to the input, N·m", {"json": "trq_in_nm"}
     spd_slip_radps = "/gearbox", "rad/s", "On-coming clutch slip referred to the input, rad/s"
     trq_gearbox_out_nm = "/gearbox", "N·m", "Gearbox output torque, N·m", {"json": "trq_out_nm"}

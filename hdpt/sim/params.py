@@ -15,10 +15,26 @@ import numpy as np
 SimParams = namedtuple(
     "SimParams",
     [
-        "eng", "ctl", "tc", "gb", "veh", "drv", "sch",
-        "cyc_t_s", "cyc_v_mps", "cyc_grade", "cyc_sin", "cyc_cos",
-        "env_t0_s", "env_dt_s", "env_lo_mps", "env_hi_mps",  # ±2 mph / ±1 s trace tolerance band
-        "dt_s", "t0_s", "log_every", "lockup_enabled",
+        "eng",
+        "ctl",
+        "tc",
+        "gb",
+        "veh",
+        "drv",
+        "sch",
+        "cyc_t_s",
+        "cyc_v_mps",
+        "cyc_grade",
+        "cyc_sin",
+        "cyc_cos",
+        "env_t0_s",
+        "env_dt_s",
+        "env_lo_mps",
+        "env_hi_mps",  # ±2 mph / ±1 s trace tolerance band
+        "dt_s",
+        "t0_s",
+        "log_every",
+        "lockup_enabled",
         "strict_map",  # 1: leaving the fuel map's grid is a fault, not a reported clamp
         "adaptive",  # 1: adaptive (multirate) stepping
         "coarse_steps",  # adaptive: a long step spans this many fine steps dt_s
@@ -50,10 +66,14 @@ def step_limits(P: SimParams) -> list[StepLimit]:
     tau_min = float(np.min(P.eng.tau_s))
     out.append(StepLimit("engine.torque_time_constant", tau_min, f"smallest torque lag τ = {tau_min:g} s"))
     lam_e, lam_t = converter_stiffness(P)
-    out.append(StepLimit("engine.inertia_kgm2", 2.0 / lam_e * STEP_MARGIN,
-                         f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
-    out.append(StepLimit("torque_converter.turbine_inertia_kgm2", 2.0 / lam_t * STEP_MARGIN,
-                         f"converter torque on the free turbine during a shift, |∂T_t/∂ω_t| / J_1 up to {lam_t:.3g} 1/s"))
+    out.append(StepLimit("engine.inertia_kgm2", 2.0 / lam_e * STEP_MARGIN, f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
+    out.append(
+        StepLimit(
+            "torque_converter.turbine_inertia_kgm2",
+            2.0 / lam_t * STEP_MARGIN,
+            f"converter torque on the free turbine during a shift, |∂T_t/∂ω_t| / J_1 up to {lam_t:.3g} 1/s",
+        )
+    )
     return out
 
 
@@ -77,5 +97,3 @@ def converter_stiffness(P: SimParams, n: int = 2001) -> tuple[float, float]:
     lam_e = float(np.max(np.abs(w_p * (2 * c - i * dc)))) / P.eng.inertia_kgm2
     lam_t = float(np.max(np.abs(w_p * dkc))) / tc.turbine_inertia_kgm2
     return lam_e, lam_t
-
-

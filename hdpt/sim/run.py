@@ -61,8 +61,7 @@ def initial_state(c: Compiled):
     gsp = P.gb.ratio[g0] * P.veh.final_ratio / P.veh.wheel_radius_m
     x[X.spd_turbine] = gsp * x[X.spd_vehicle]
     # engine at idle carrying the converter's load at the start speed ratio and the accessories
-    t_p, _, _, _ = call_rebuilding(torques, P.tc.ratio_axis, P.tc.torque_ratio, P.tc.capacity_nms2, P.tc.has_overrun,
-                                   w_idle, x[X.spd_turbine], 0)
+    t_p, _, _, _ = call_rebuilding(torques, P.tc.ratio_axis, P.tc.torque_ratio, P.tc.capacity_nms2, P.tc.has_overrun, w_idle, x[X.spd_turbine], 0)
     t_aux = float(np.interp(w_idle, P.eng.spd_axis_radps, P.eng.aux_pwr_w)) / w_idle
     x[X.trq_engine] = t_p + t_aux
     x[X.int_governor] = min(max(t_p + t_aux, 0.0), P.ctl.gov_max_nm)
@@ -72,7 +71,7 @@ def initial_state(c: Compiled):
             s[block(len(S), len(SC), cl, SC.cmd)] = 1
             s[block(len(S), len(SC), cl, SC.profile)] = PROFILE_LINE
             x[block(len(X), len(XC), cl, XC.piston_pos)] = P.gb.cl[cl, CL_STROKE]
-    acc[A_NEG_MIN0:A_NEG_MIN0 + len(LOSS_TERMS)] = 0.0
+    acc[A_NEG_MIN0 : A_NEG_MIN0 + len(LOSS_TERMS)] = 0.0
     return x, s, acc
 
 
@@ -128,7 +127,7 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
         status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
         if status != K.OK:
             k = int(s[S.fault_step])
-            deliver(log[:n_log_rows(k0, k + 1, P.log_every)])
+            deliver(log[: n_log_rows(k0, k + 1, P.log_every)])
             raise fault(c, status, k, x, s)
         deliver(log)
         if progress is not None:
@@ -161,8 +160,11 @@ def fault(c: Compiled, status: int, k: int, x: np.ndarray, s: np.ndarray) -> Sim
         K.FAULT_STALL: ("engine_stall", f"engine speed fell below the stall speed {radps_to_rpm(c.params.eng.spd_stall_radps):.0f} rpm"),
         K.FAULT_UNSTABLE: ("unstable", "a speed ran away beyond physical limits (unstable step or parameters)"),
         K.FAULT_MAP: ("fuel_map_outside", "the operating point left the fuel map's grid (--strict)"),
-        K.FAULT_SHIFT: ("shift_not_locking", f"a shift (or a slipping gear) did not lock within {K.SHIFT_TIMEOUT_S:g} s: the "
-                        "on-coming clutch's pressure (gearbox.shift_profiles, line_pressure_bar) gives too little capacity "
-                        "for the turbine torque, or its piston fills too slowly (piston_damping_n_s_per_m)"),
+        K.FAULT_SHIFT: (
+            "shift_not_locking",
+            f"a shift (or a slipping gear) did not lock within {K.SHIFT_TIMEOUT_S:g} s: the "
+            "on-coming clutch's pressure (gearbox.shift_profiles, line_pressure_bar) gives too little capacity "
+            "for the turbine torque, or its piston fills too slowly (piston_damping_n_s_per_m)",
+        ),
     }[status]
     return SimulationFault(kind, t, state_dict(x, s), detail)

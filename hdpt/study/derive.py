@@ -206,8 +206,7 @@ def max_upshift_mph(vehicle: Vehicle, from_gear: int) -> float:
     return vehicle.engine.rated_speed_rpm * RPM * vehicle.body.wheel_radius_m / ratio / MPH
 
 
-def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: DeriveSettings, vehicle_sha256: str = "",
-                   vehicle_file: str = "") -> Derivation:
+def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: DeriveSettings, vehicle_sha256: str = "", vehicle_file: str = "") -> Derivation:
     ng = len(vehicle.gearbox.gears)
     points: list[dict[str, Any]] = []
     fits: list[dict[str, Any]] = []
@@ -235,11 +234,24 @@ def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: De
         if lines:
             up = [max(u, prev + 0.5) for u, prev in zip(up, lines[-1]["upshift_speed_mph"])]
         down = [max(u - s.hysteresis_mph, 0.5 * u) for u in up]
-        lines.append({"from_gear": g, "pedal_pct": list(PEDAL_GRID_PCT), "upshift_speed_mph": [round(u, 4) for u in up],
-                      "downshift_speed_mph": [round(d, 4) for d in down]})
-        fits.append({"from_gear": g, "n_points": len(pts), "intercept_mph": round(intercept, 6),
-                     "slope_mph_per_pedal_pct": round(slope, 8), "min_upshift_speed_mph": round(v_min, 4),
-                     "max_upshift_speed_mph": round(v_max, 4)})
+        lines.append(
+            {
+                "from_gear": g,
+                "pedal_pct": list(PEDAL_GRID_PCT),
+                "upshift_speed_mph": [round(u, 4) for u in up],
+                "downshift_speed_mph": [round(d, 4) for d in down],
+            }
+        )
+        fits.append(
+            {
+                "from_gear": g,
+                "n_points": len(pts),
+                "intercept_mph": round(intercept, 6),
+                "slope_mph_per_pedal_pct": round(slope, 8),
+                "min_upshift_speed_mph": round(v_min, 4),
+                "max_upshift_speed_mph": round(v_max, 4),
+            }
+        )
         points.extend(pts)
     sched = Schedule(
         schema_version=1,
@@ -266,8 +278,9 @@ def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: De
     return Derivation(sched, curves, points, fits)
 
 
-def derive(vehicle: Vehicle, alpha_deg: float, s: DeriveSettings = DeriveSettings(), *, vehicle_sha256: str = "",
-           vehicle_file: str = "", map_fn: Callable = map) -> Derivation:
+def derive(
+    vehicle: Vehicle, alpha_deg: float, s: DeriveSettings = DeriveSettings(), *, vehicle_sha256: str = "", vehicle_file: str = "", map_fn: Callable = map
+) -> Derivation:
     if not 0 < alpha_deg < 90:
         raise UsageError(f"α = {alpha_deg:g}° is outside 0 < α < 90")
     if len(vehicle.gearbox.gears) < 2:

@@ -44,6 +44,8 @@ TRACKING_SLACK_FRAC = 0.02  # ... or by this fraction of it, if more, is not a f
 def tracking_bound(reference_s: float) -> float:
     """Most time outside the trace tolerance that still counts as following the trace as well."""
     return reference_s + max(TRACKING_SLACK_S, TRACKING_SLACK_FRAC * reference_s)
+
+
 MAX_ALPHAS = 90  # values of α in one study (a 1° grid over the whole range)
 NAME_PATTERN = r"^[A-Za-z0-9_.=-]{1,64}$"  # a configuration name becomes part of file names
 
@@ -121,12 +123,12 @@ def parse_config(text: str, vehicle: Vehicle, vehicle_path: Path) -> Config:
     stem = "derived" if sched == "derived" else Path(sched).stem
     name = fields.get("name") or f"a{alpha:g}_{stem}"
     if not re.match(NAME_PATTERN, name) or name in (".", ".."):
-        raise UsageError(f"{text!r}: name {name!r} must be 1–64 letters, digits, '_', '.', '=' or '-' (it becomes part of "
-                         "output file names)")
+        raise UsageError(f"{text!r}: name {name!r} must be 1–64 letters, digits, '_', '.', '=' or '-' (it becomes part of output file names)")
     return Config(name, alpha, sched)
 
 
 # ----------------------------------------------------------------------------- derived-schedule cache
+
 
 def cache_dir() -> Path:
     base = os.environ.get("HDPT_CACHE_DIR") or str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hdpt")
@@ -148,8 +150,9 @@ def write_schedule(sched: Schedule, path: Path) -> None:
     atomic.write_text(path, schedule_yaml(sched))
 
 
-def derived_schedule(vehicle_path: Path, alpha: float, settings: DeriveSettings, *, vehicle: Vehicle | None = None,
-                     use_cache: bool = True) -> tuple[Schedule, Derivation | None]:
+def derived_schedule(
+    vehicle_path: Path, alpha: float, settings: DeriveSettings, *, vehicle: Vehicle | None = None, use_cache: bool = True
+) -> tuple[Schedule, Derivation | None]:
     """The derived schedule for (vehicle file, α, settings): from the cache, or derived and cached."""
     sha = file_sha256(vehicle_path)
     vehicle = vehicle or load_vehicle(vehicle_path)
@@ -171,6 +174,7 @@ def derived_schedule(vehicle_path: Path, alpha: float, settings: DeriveSettings,
 
 
 # ----------------------------------------------------------------------------- the pool
+
 
 def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> list:
     """``[fn(x) for x in items]`` in ``jobs`` forked processes, in order, with progress."""
@@ -204,14 +208,19 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
             ex.shutdown(wait=True, cancel_futures=True)
         return out
     except BrokenProcessPool:
-        raise Interrupted(f"a worker process of the study died (killed?) after {len(out)} of {len(items)} simulations of "
-                          "this stage; no study file was written") from None
+        raise Interrupted(
+            f"a worker process of the study died (killed?) after {len(out)} of {len(items)} simulations of this stage; no study file was written"
+        ) from None
     except Interrupted:
-        raise Interrupted(f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
-                          "no study file was written (logs of finished runs, if asked for, are complete)") from None
+        raise Interrupted(
+            f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
+            "no study file was written (logs of finished runs, if asked for, are complete)"
+        ) from None
     except KeyboardInterrupt:
-        raise Interrupted(f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
-                          "no study file was written (logs of finished runs, if asked for, are complete)") from None
+        raise Interrupted(
+            f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
+            "no study file was written (logs of finished runs, if asked for, are complete)"
+        ) from None
 
 
 def default_jobs() -> int:
@@ -220,10 +229,8 @@ def default_jobs() -> int:
 
 # ----------------------------------------------------------------------------- tasks (run in workers)
 
-DRIVABILITY_KEYS = ("shift_duration_p50_s", "shift_duration_p95_s", "slip_energy_total_kj", "max_delta_acc_p95_mps2",
-                    "peak_jerk_p95_mps3", "pedal_handovers")
-SUMMARY_KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "speed_error_rms_mps", "speed_error_max_mps",
-                "trace_violation_s", "mpg_us")
+DRIVABILITY_KEYS = ("shift_duration_p50_s", "shift_duration_p95_s", "slip_energy_total_kj", "max_delta_acc_p95_mps2", "peak_jerk_p95_mps3", "pedal_handovers")
+SUMMARY_KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s", "mpg_us")
 
 
 def _stamp(path: str) -> tuple[int, int]:
@@ -259,8 +266,7 @@ def _run_task(args):
     sched_path = Path(schedule_ref) if schedule_ref != "derived" else cache_dir() / f"derived α={alpha:g}"
     inputs = RunInputs(veh, cyc, sched, Path(vehicle_path), Path(cycle_path), sched_path)
     try:
-        out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None,
-                  stepping=stepping)
+        out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None, stepping=stepping)
     except SimulationFault as f:  # say which run of the study it was
         raise SimulationFault(f.kind, f.time_s, f.state, f"{f.detail} [run {veh.name} / {cyc.name} / {sched.name}, α = {alpha:g}°]") from None
     return {k: out.summary[k] for k in SUMMARY_KEYS} | out.summary["drivability"] | {"schedule": sched.name}
@@ -274,8 +280,18 @@ def _derive_task(args):
 
 # ----------------------------------------------------------------------------- sweep-alpha
 
-def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings: DeriveSettings, *, jobs: int = 1,
-          log_dir: Path | None = None, progress: Progress | None = None, stepping: str = "fixed") -> dict:
+
+def sweep(
+    vehicle_path: Path,
+    cycles: list[Path],
+    alphas: list[float],
+    settings: DeriveSettings,
+    *,
+    jobs: int = 1,
+    log_dir: Path | None = None,
+    progress: Progress | None = None,
+    stepping: str = "fixed",
+) -> dict:
     vehicle_path = Path(vehicle_path)
     veh = load_vehicle(vehicle_path)
     cyc_names = [load_cycle(c).name for c in cycles]
@@ -289,11 +305,20 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
     # derive every α's schedule first (cached), then drive all cycles with them
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in alphas], jobs, tick)
     done[0] = len(alphas)
-    tasks = [(str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None,
-              f"{veh.name}-{n}-a{a:g}_derived", stepping) for a in alphas for c, n in zip(cycles, cyc_names)]
+    tasks = [
+        (str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None, f"{veh.name}-{n}-a{a:g}_derived", stepping)
+        for a in alphas
+        for c, n in zip(cycles, cyc_names)
+    ]
     results = pool_map(_run_task, tasks, jobs, tick)
-    out: dict[str, Any] = {"vehicle": veh.name, "vehicle_file": str(vehicle_path), "method": settings.method, "stepping": stepping,
-                           "alpha_deg": alphas, "cycles": {}}
+    out: dict[str, Any] = {
+        "vehicle": veh.name,
+        "vehicle_file": str(vehicle_path),
+        "method": settings.method,
+        "stepping": stepping,
+        "alpha_deg": alphas,
+        "cycles": {},
+    }
     for ci, name in enumerate(cyc_names):
         rows = [results[ai * len(cycles) + ci] for ai in range(len(alphas))]
         fuel = [r["fuel_kg"] for r in rows]
@@ -321,43 +346,75 @@ def sweep(vehicle_path: Path, cycles: list[Path], alphas: list[float], settings:
 
 # ----------------------------------------------------------------------------- compare-schedules
 
-def compare(vehicle_path: Path, cycles: list[Path], baseline: Config, candidates: list[Config], settings: DeriveSettings, *,
-            jobs: int = 1, log_dir: Path | None = None, progress: Progress | None = None, stepping: str = "fixed") -> dict:
+
+def compare(
+    vehicle_path: Path,
+    cycles: list[Path],
+    baseline: Config,
+    candidates: list[Config],
+    settings: DeriveSettings,
+    *,
+    jobs: int = 1,
+    log_dir: Path | None = None,
+    progress: Progress | None = None,
+    stepping: str = "fixed",
+) -> dict:
     vehicle_path = Path(vehicle_path)
     veh = load_vehicle(vehicle_path)
     cyc_names = [load_cycle(c).name for c in cycles]
     configs = [baseline, *candidates]
     derived_alphas = sorted({c.alpha_deg for c in configs if c.schedule == "derived"})
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in derived_alphas], jobs)
-    tasks = [(str(vehicle_path), str(c), cfg.alpha_deg, cfg.schedule, settings, str(log_dir) if log_dir else None,
-              f"{veh.name}-{n}-{cfg.name}", stepping) for cfg in configs for c, n in zip(cycles, cyc_names)]
+    tasks = [
+        (str(vehicle_path), str(c), cfg.alpha_deg, cfg.schedule, settings, str(log_dir) if log_dir else None, f"{veh.name}-{n}-{cfg.name}", stepping)
+        for cfg in configs
+        for c, n in zip(cycles, cyc_names)
+    ]
     results = pool_map(_run_task, tasks, jobs, progress)
     by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
     base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
     out: dict[str, Any] = {
         "vehicle": veh.name,
         "stepping": stepping,
-        "baseline": {"name": baseline.name, "alpha_deg": baseline.alpha_deg, "schedule": _sched_label(baseline),
-                     "cycles": {n: {k: base_rows[n][k] for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count",
-                                                                  "speed_error_rms_mps", "trace_violation_s", *DRIVABILITY_KEYS)}
-                                for n in cyc_names}},
+        "baseline": {
+            "name": baseline.name,
+            "alpha_deg": baseline.alpha_deg,
+            "schedule": _sched_label(baseline),
+            "cycles": {
+                n: {
+                    k: base_rows[n][k]
+                    for k in ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "speed_error_rms_mps", "trace_violation_s", *DRIVABILITY_KEYS)
+                }
+                for n in cyc_names
+            },
+        },
         "rows": [],
     }
     for cfg in candidates:
         for n in cyc_names:
             r, b = by[(cfg.name, n)], base_rows[n]
-            out["rows"].append({
-                "cycle": n, "name": cfg.name, "alpha_deg": cfg.alpha_deg, "schedule": _sched_label(cfg),
-                "fuel_kg": r["fuel_kg"], "fuel_l_per_100km": r["fuel_l_per_100km"],
-                "fuel_saving_pct": frac_to_pct(1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
-                "fuel_economy_gain_pct": (frac_to_pct((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
-                                          if min(r["fuel_kg"], b["fuel_kg"], b["distance_km"]) > 0 else None),
-                "shift_count": r["shift_count"], "speed_error_rms_mps": r["speed_error_rms_mps"],
-                "trace_violation_s": r["trace_violation_s"],
-                # a saving only counts if the candidate follows the trace as well as the baseline
-                "tracks_as_well_as_baseline": r["trace_violation_s"] <= tracking_bound(b["trace_violation_s"]),
-                **{k: r[k] for k in DRIVABILITY_KEYS},
-            })
+            out["rows"].append(
+                {
+                    "cycle": n,
+                    "name": cfg.name,
+                    "alpha_deg": cfg.alpha_deg,
+                    "schedule": _sched_label(cfg),
+                    "fuel_kg": r["fuel_kg"],
+                    "fuel_l_per_100km": r["fuel_l_per_100km"],
+                    "fuel_saving_pct": frac_to_pct(1.0 - r["fuel_kg"] / b["fuel_kg"]) if b["fuel_kg"] > 0 else None,
+                    "fuel_economy_gain_pct": (
+                        frac_to_pct((r["distance_km"] / r["fuel_kg"]) / (b["distance_km"] / b["fuel_kg"]) - 1.0)
+                        if min(r["fuel_kg"], b["fuel_kg"], b["distance_km"]) > 0
+                        else None
+                    ),
+                    "shift_count": r["shift_count"],
+                    "speed_error_rms_mps": r["speed_error_rms_mps"],
+                    "trace_violation_s": r["trace_violation_s"],
+                    # a saving only counts if the candidate follows the trace as well as the baseline
+                    "tracks_as_well_as_baseline": r["trace_violation_s"] <= tracking_bound(b["trace_violation_s"]),
+                    **{k: r[k] for k in DRIVABILITY_KEYS},
+                }
+            )
     return out
 
 

@@ -34,9 +34,24 @@ def test_run_writes_log_and_summary(tmp_path):
     assert mcap.exists() and summ.exists()
     assert f"wrote {mcap}" in r.output and "fuel economy" in r.output
     s = json.loads(summ.read_text())
-    for key in ("fuel_kg", "fuel_l", "fuel_l_per_100km", "mpg_us", "distance_km", "target_distance_km", "duration_s",
-                "shift_count", "time_in_gear_s", "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s",
-                "alpha_deg", "dt_s", "hdpt_version", "energy_audit"):
+    for key in (
+        "fuel_kg",
+        "fuel_l",
+        "fuel_l_per_100km",
+        "mpg_us",
+        "distance_km",
+        "target_distance_km",
+        "duration_s",
+        "shift_count",
+        "time_in_gear_s",
+        "speed_error_rms_mps",
+        "speed_error_max_mps",
+        "trace_violation_s",
+        "alpha_deg",
+        "dt_s",
+        "hdpt_version",
+        "energy_audit",
+    ):
         assert key in s
     assert {"residual_j", "residual_frac", "fuel_energy_j"} <= set(s["energy_audit"])
     assert s["fuel_l"] == pytest.approx(s["fuel_kg"] / 0.832)
@@ -45,15 +60,13 @@ def test_run_writes_log_and_summary(tmp_path):
 
 
 def test_json_option_and_options_reach_the_run(tmp_path):
-    r = invoke("run", HD16T, "--cycle", SHORT, "--schedule", "hd16t_speed_throttle", "--alpha", "65", "--dt-ms", "0.5",
-               "--out", tmp_path, "--no-log", "--json")
+    r = invoke("run", HD16T, "--cycle", SHORT, "--schedule", "hd16t_speed_throttle", "--alpha", "65", "--dt-ms", "0.5", "--out", tmp_path, "--no-log", "--json")
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
     assert s["alpha_deg"] == 65 and s["dt_s"] == 0.0005 and s["schedule"] == "hd16t_speed_throttle"
     # the overrides are in the name, so a run with other settings cannot overwrite this one
     assert list(tmp_path.iterdir()) == [tmp_path / "hd16t-nycc-hd16t_speed_throttle-a65-dt0.5ms.summary.json"]
-    r = invoke("run", HD16T, "--cycle", SHORT, "--schedule", "hd16t_speed_throttle", "--alpha", "20", "--dt-ms", "0.5",
-               "--out", tmp_path, "--no-log")
+    r = invoke("run", HD16T, "--cycle", SHORT, "--schedule", "hd16t_speed_throttle", "--alpha", "20", "--dt-ms", "0.5", "--out", tmp_path, "--no-log")
     assert r.exit_code == 0 and len(list(tmp_path.iterdir())) == 2
 
 
@@ -74,8 +87,9 @@ def test_engine_stall_is_a_fault_with_time_and_state(tmp_path):
     (tmp_path / "vehicles").mkdir()
     p = tmp_path / "vehicles" / "weak.yaml"
     p.write_text(yaml.safe_dump(d, sort_keys=False))
-    r = CliRunner().invoke(main, ["run", str(p), "--cycle", str(SHORT), "--schedule", str(ROOT / "schedules/baseline_engine_speed.yaml"),
-                                  "--out", str(tmp_path / "o")])
+    r = CliRunner().invoke(
+        main, ["run", str(p), "--cycle", str(SHORT), "--schedule", str(ROOT / "schedules/baseline_engine_speed.yaml"), "--out", str(tmp_path / "o")]
+    )
     assert r.exit_code == 3
     assert "engine_stall" in r.stderr and "t = " in r.stderr
     assert sorted(x.name for x in (tmp_path / "o").iterdir()) == ["hd16t-nycc-baseline_engine_speed.fault.mcap"]
@@ -138,22 +152,37 @@ def _mcap_contents(path: Path) -> dict:
     with path.open("rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         summary = reader.get_summary()
-        channels = {c.id: (c.topic, c.message_encoding, summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].data)
-                    for c in summary.channels.values()}
-        messages = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
-                    for _, _, m in reader.iter_messages(log_time_order=False)]
+        channels = {
+            c.id: (c.topic, c.message_encoding, summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].data) for c in summary.channels.values()
+        }
+        messages = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data) for _, _, m in reader.iter_messages(log_time_order=False)]
         indexed = [(channels[m.channel_id][0], m.log_time, m.data) for _, _, m in reader.iter_messages()]  # through the indexes, in time order
         st = summary.statistics
-        stats = (st.message_count, st.message_start_time, st.message_end_time, st.channel_count, st.schema_count,
-                 {channels[cid][0]: n for cid, n in st.channel_message_counts.items()})
+        stats = (
+            st.message_count,
+            st.message_start_time,
+            st.message_end_time,
+            st.channel_count,
+            st.schema_count,
+            {channels[cid][0]: n for cid, n in st.channel_message_counts.items()},
+        )
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: (a.media_type, a.log_time, a.data) for a in reader.iter_attachments()}
         n_chunks = len(summary.chunk_indexes)
     with path.open("rb") as fh:
-        streamed = [(channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data)
-                    for _, _, m in NonSeekingReader(fh, validate_crcs=True).iter_messages()]
-    return {"channels": sorted(channels.values()), "messages": messages, "indexed": indexed, "streamed": streamed,
-            "stats": stats, "meta": meta, "attachments": attachments, "n_chunks": n_chunks}
+        streamed = [
+            (channels[m.channel_id][0], m.log_time, m.publish_time, m.sequence, m.data) for _, _, m in NonSeekingReader(fh, validate_crcs=True).iter_messages()
+        ]
+    return {
+        "channels": sorted(channels.values()),
+        "messages": messages,
+        "indexed": indexed,
+        "streamed": streamed,
+        "stats": stats,
+        "meta": meta,
+        "attachments": attachments,
+        "n_chunks": n_chunks,
+    }
 
 
 def test_mcap_fallback_writer_writes_what_the_fast_path_writes(tmp_path, monkeypatch):
@@ -165,8 +194,7 @@ def test_mcap_fallback_writer_writes_what_the_fast_path_writes(tmp_path, monkeyp
     import hdpt.api
     import hdpt.io.mcap_log as ml
 
-    monkeypatch.setattr(hdpt.api, "time", types.SimpleNamespace(time_ns=lambda: 1_700_000_000_123_456_789,
-                                                                perf_counter=time.perf_counter))
+    monkeypatch.setattr(hdpt.api, "time", types.SimpleNamespace(time_ns=lambda: 1_700_000_000_123_456_789, perf_counter=time.perf_counter))
     # 250 s: three kernel segments (three blocks of rows with events among them), many zstd chunks
     cyc = make_cycle([0, 30, 120, 150, 200, 250], [0, 12, 12, 4, 15, 0], name="short")
     fast = run(inputs_with(cycle=cyc), out_dir=tmp_path / "fast", log_rate_hz=50)
@@ -201,8 +229,7 @@ def test_independent_checker_accepts_the_log(tmp_path):
     import subprocess
 
     out = run(inputs_with(), out_dir=tmp_path)
-    res = subprocess.run(["node", str(Path(os.environ["HDPT_MCAP_CHECK"]) / "check.mjs"), str(out.mcap_path), "--json"],
-                         capture_output=True, text=True)
+    res = subprocess.run(["node", str(Path(os.environ["HDPT_MCAP_CHECK"]) / "check.mjs"), str(out.mcap_path), "--json"], capture_output=True, text=True)
     report = json.loads(res.stdout)
     assert res.returncode == 0 and report["ok"] and report["errors"] == [], report["errors"]
 

@@ -47,23 +47,26 @@ def _cycle(tmp: Path, body: str, name="c.yaml") -> Path:
     return p
 
 
-@pytest.mark.parametrize("body, msg", [
-    ("time_s: [0, 1, 2]\nspeed_mps: [0, .nan, 0]\n", "finite number"),
-    ("time_s: [0, 1, 2]\nspeed_mps: [0, 1, 0]\ngrade_frac: [0, .inf, 0]\n", "finite number"),
-    ("time_s: [0, 1.0e12]\nspeed_mps: [0, 0]\n", "over the limit of 1e+06 s"),
-    ("time_s: [0, 1]\nspeed_mps: [0, 0]\nspeed_mps: [1, 1]\n", "duplicate key 'speed_mps'"),
-    ("csv: /etc/hostname\n", "absolute path"),
-    ("csv: ../../../../etc/hostname\n", "leaves the folder"),
-    ("csv: sub\n", "is a directory"),
-    ("csv: bad_columns.csv\n", "column 'grade_percent' is not a key of this table"),
-    ("time_s: [0, 1]\nspeed_mps: [0, 0]\ngrade_frac: [0.5, 0]\n", r"grade_frac\[0\]: grade 50 %"),
-    ("time_s: [0, 100]\nspeed_mps: [0, 1.0e300]\n", "beyond any road vehicle's speed"),
-    ("time_s: [0, 1.0e-6]\nspeed_mps: [0, 0]\n", "must last at least 1 s"),
-    ("time_s: [0, 1]\nspeed_mps: [0, 0]\ncsv: good.csv\n", "given both inline and in the CSV"),
-    ("csv: long_field.csv\n", "not a readable CSV table"),
-    ("csv: passwd.csv\n", "passwd.csv:2: column 1: not a number"),  # nothing of the file is echoed
-    ("1: [0, 1]\ntime_s: [0, 1]\nspeed_mps: [0, 0]\n", "Keys should be strings"),
-])
+@pytest.mark.parametrize(
+    "body, msg",
+    [
+        ("time_s: [0, 1, 2]\nspeed_mps: [0, .nan, 0]\n", "finite number"),
+        ("time_s: [0, 1, 2]\nspeed_mps: [0, 1, 0]\ngrade_frac: [0, .inf, 0]\n", "finite number"),
+        ("time_s: [0, 1.0e12]\nspeed_mps: [0, 0]\n", "over the limit of 1e+06 s"),
+        ("time_s: [0, 1]\nspeed_mps: [0, 0]\nspeed_mps: [1, 1]\n", "duplicate key 'speed_mps'"),
+        ("csv: /etc/hostname\n", "absolute path"),
+        ("csv: ../../../../etc/hostname\n", "leaves the folder"),
+        ("csv: sub\n", "is a directory"),
+        ("csv: bad_columns.csv\n", "column 'grade_percent' is not a key of this table"),
+        ("time_s: [0, 1]\nspeed_mps: [0, 0]\ngrade_frac: [0.5, 0]\n", r"grade_frac\[0\]: grade 50 %"),
+        ("time_s: [0, 100]\nspeed_mps: [0, 1.0e300]\n", "beyond any road vehicle's speed"),
+        ("time_s: [0, 1.0e-6]\nspeed_mps: [0, 0]\n", "must last at least 1 s"),
+        ("time_s: [0, 1]\nspeed_mps: [0, 0]\ncsv: good.csv\n", "given both inline and in the CSV"),
+        ("csv: long_field.csv\n", "not a readable CSV table"),
+        ("csv: passwd.csv\n", "passwd.csv:2: column 1: not a number"),  # nothing of the file is echoed
+        ("1: [0, 1]\ntime_s: [0, 1]\nspeed_mps: [0, 0]\n", "Keys should be strings"),
+    ],
+)
 def test_bad_cycle_files(tmp_path, body, msg):
     (tmp_path / "sub").mkdir()
     (tmp_path / "bad_columns.csv").write_text("time_s,speed_mps,grade_percent\n0,0,5\n10,5,5\n")
@@ -106,18 +109,31 @@ def test_a_csv_that_is_not_a_regular_file_is_refused(tmp_path):
     assert time.monotonic() - t0 < 5
 
 
-@pytest.mark.parametrize("change, msg", [
-    (lambda d: d["engine"].update(stall_speed_rpm=650.0), "must be below idle_speed_rpm"),
-    (lambda d: d["engine"]["fuel_map"]["fuel_g_per_s"][3].__setitem__(4, 1e300), "above 1000"),
-    (lambda d: d["body"].update(max_brake_deceleration_mps2=float("inf")), "finite number"),
-    (lambda d: d["gearbox"]["shift"].update(line_pressure_bar=float("nan")), "finite number"),
-    (lambda d: d["gearbox"]["shift_profiles"]["power_on_upshift"].update(pressure_bar=[2.5, 2.5, math.nan, 7.0]), "finite number"),
-    (lambda d: d["driver"].update(throttle_rate_per_s=math.inf), "finite number"),
-    (lambda d: d["engine"]["accessory_load"].update(power_kw=[20.0]), "accessories take 318 N·m at idle"),
-    (lambda d: d["gearbox"]["clutches"]["CL"].update(piston_damping_n_s_per_m=1265.0), "damping ratio"),
-    (lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(pressure_bar=[1.0, 1.0, 1.0, 1.0]), "cannot close clutch"),
-], ids=["stall above idle", "fuel rate", "inf brake", "nan line pressure", "nan profile pressure", "inf pedal rate",
-        "accessories above the governor", "piston damping", "profile too weak to close"])
+@pytest.mark.parametrize(
+    "change, msg",
+    [
+        (lambda d: d["engine"].update(stall_speed_rpm=650.0), "must be below idle_speed_rpm"),
+        (lambda d: d["engine"]["fuel_map"]["fuel_g_per_s"][3].__setitem__(4, 1e300), "above 1000"),
+        (lambda d: d["body"].update(max_brake_deceleration_mps2=float("inf")), "finite number"),
+        (lambda d: d["gearbox"]["shift"].update(line_pressure_bar=float("nan")), "finite number"),
+        (lambda d: d["gearbox"]["shift_profiles"]["power_on_upshift"].update(pressure_bar=[2.5, 2.5, math.nan, 7.0]), "finite number"),
+        (lambda d: d["driver"].update(throttle_rate_per_s=math.inf), "finite number"),
+        (lambda d: d["engine"]["accessory_load"].update(power_kw=[20.0]), "accessories take 318 N·m at idle"),
+        (lambda d: d["gearbox"]["clutches"]["CL"].update(piston_damping_n_s_per_m=1265.0), "damping ratio"),
+        (lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(pressure_bar=[1.0, 1.0, 1.0, 1.0]), "cannot close clutch"),
+    ],
+    ids=[
+        "stall above idle",
+        "fuel rate",
+        "inf brake",
+        "nan line pressure",
+        "nan profile pressure",
+        "inf pedal rate",
+        "accessories above the governor",
+        "piston damping",
+        "profile too weak to close",
+    ],
+)
 def test_bad_vehicle_values(tmp_path, change, msg):
     with pytest.raises(ValidationError, match=msg):  # the model ...
         make_vehicle(change)
@@ -126,27 +142,30 @@ def test_bad_vehicle_values(tmp_path, change, msg):
     assert msg in r.stderr
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["run", HD16T, "--dt-ms", "nan", "--no-log"], "outside (0, 100] ms"),
-    (["run", HD16T, "--dt-ms", "1e-300", "--no-log"], "exceed the limit of 5e+08 steps"),
-    (["run", HD16T, "--log-rate-hz", "nan", "--no-log"], "log rate"),
-    (["run", HD16T, "--cycle", "", "--no-log"], "--cycle is empty"),
-    (["run", HD16T, "--cycle", ROOT / "cycles" / "nycc.csv", "--no-log"], "looks like a CSV table: wrap it in a cycle file"),
-    (["run", HD16T, "--log-rate-hz", "1e-300"], "0.001 Hz"),
-    (["run", HD16T, "--no-log", "--out", ""], "--out is empty"),
-    (["compare-schedules", HD16T, "--candidate", "alpha=65,schedule=derived,schedule=baseline_engine_speed"], "given twice"),
-    (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "nan"], "accelerations must be finite"),
-    (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "1e-6"], "accelerations must be finite"),
-    (["derive-schedule", HD16T, "-o", "x.yaml", "--hysteresis-mph", "-5"], "hysteresis"),
-    (["derive-schedule", HD16T, "-o", "x.yaml", "--min-upshift-mph", "1000"], "minimum upshift speed"),
-    (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=../../escape"], "becomes part of output file names"),
-    (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=a/b"], "becomes part of output file names"),
-    (["run", HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
-    (["sweep-alpha", HD16T, "--cycles", "ftp75,nosuch"], "unknown cycle 'nosuch'"),
-    (["derive-schedule", HD16T, "--alpha", "95", "-o", "x.yaml"], "strictly between 0 and 90"),
-    (["compare-schedules", HD16T, "--candidate", "alpha=40"], "schedule= is required"),
-    (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=nosuch"], "unknown schedule 'nosuch'"),
-])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["run", HD16T, "--dt-ms", "nan", "--no-log"], "outside (0, 100] ms"),
+        (["run", HD16T, "--dt-ms", "1e-300", "--no-log"], "exceed the limit of 5e+08 steps"),
+        (["run", HD16T, "--log-rate-hz", "nan", "--no-log"], "log rate"),
+        (["run", HD16T, "--cycle", "", "--no-log"], "--cycle is empty"),
+        (["run", HD16T, "--cycle", ROOT / "cycles" / "nycc.csv", "--no-log"], "looks like a CSV table: wrap it in a cycle file"),
+        (["run", HD16T, "--log-rate-hz", "1e-300"], "0.001 Hz"),
+        (["run", HD16T, "--no-log", "--out", ""], "--out is empty"),
+        (["compare-schedules", HD16T, "--candidate", "alpha=65,schedule=derived,schedule=baseline_engine_speed"], "given twice"),
+        (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "nan"], "accelerations must be finite"),
+        (["derive-schedule", HD16T, "-o", "x.yaml", "--accelerations", "1e-6"], "accelerations must be finite"),
+        (["derive-schedule", HD16T, "-o", "x.yaml", "--hysteresis-mph", "-5"], "hysteresis"),
+        (["derive-schedule", HD16T, "-o", "x.yaml", "--min-upshift-mph", "1000"], "minimum upshift speed"),
+        (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=../../escape"], "becomes part of output file names"),
+        (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=derived,name=a/b"], "becomes part of output file names"),
+        (["run", HD16T, "--cycle", "nope"], "unknown cycle 'nope'"),
+        (["sweep-alpha", HD16T, "--cycles", "ftp75,nosuch"], "unknown cycle 'nosuch'"),
+        (["derive-schedule", HD16T, "--alpha", "95", "-o", "x.yaml"], "strictly between 0 and 90"),
+        (["compare-schedules", HD16T, "--candidate", "alpha=40"], "schedule= is required"),
+        (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=nosuch"], "unknown schedule 'nosuch'"),
+    ],
+)
 def test_bad_arguments(tmp_path, args, msg):
     """Run in an empty folder: the default outputs (runs/, studies/..., -o x.yaml) would land there."""
     os.chdir(tmp_path)
@@ -183,16 +202,25 @@ def test_derive_into_a_path_under_a_file_is_refused_before_deriving(tmp_path, fo
 def test_a_fault_inside_the_process_pool_exits_3(tmp_path):
     v = _vehicle(tmp_path, stalling_engine)
     c = _cycle(tmp_path, "time_s: [0, 60]\nspeed_mps: [0, 0]\n")
-    r = invoke("compare-schedules", v, "--cycles", c, "--candidate", f"alpha=65,schedule={ROOT / 'schedules' / 'hd16t_speed_throttle.yaml'}",
-               "--jobs", "2", "--out", tmp_path / "o")
+    r = invoke(
+        "compare-schedules",
+        v,
+        "--cycles",
+        c,
+        "--candidate",
+        f"alpha=65,schedule={ROOT / 'schedules' / 'hd16t_speed_throttle.yaml'}",
+        "--jobs",
+        "2",
+        "--out",
+        tmp_path / "o",
+    )
     _clean(r, 3)
     assert "engine_stall" in r.stderr
 
 
 def test_standing_still_compares_without_dividing_by_zero(tmp_path):
     c = _cycle(tmp_path, "time_s: [0, 30]\nspeed_mps: [0, 0]\n")
-    r = invoke("compare-schedules", HD16T, "--cycles", c, "--candidate", "alpha=65,schedule=baseline_engine_speed",
-               "--jobs", "1", "--out", tmp_path / "o")
+    r = invoke("compare-schedules", HD16T, "--cycles", c, "--candidate", "alpha=65,schedule=baseline_engine_speed", "--jobs", "1", "--out", tmp_path / "o")
     assert r.exit_code == 0, r.output
     assert "–" in r.output  # the economy gain has no meaning without distance
 
@@ -200,8 +228,13 @@ def test_standing_still_compares_without_dividing_by_zero(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     out = tmp_path / "o"
-    p = subprocess.Popen([sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "long_haul_truck", "--out", str(out)],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ})
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "long_haul_truck", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ},
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out.exists() and any(out.iterdir())):
         time.sleep(0.2)
@@ -231,8 +264,13 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
     for f in damaged:
         f.write_bytes(b"\xff\xfe damaged")  # as after a crash while numba wrote it
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"HDPT_CACHE_DIR": str(tmp_path)}
-    p = subprocess.run([sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "nycc", "--no-log", "--out",
-                        str(tmp_path / "o")], cwd=ROOT, env=env, capture_output=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "nycc", "--no-log", "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr.decode()[-2000:]
     assert b"Traceback" not in p.stderr
     for f in damaged:  # rebuilt: numba wrote a good index again
@@ -241,9 +279,27 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
 
 @pytest.mark.slow
 def test_sigterm_ends_a_study_and_its_workers(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "hdpt", "sweep-alpha", str(HD16T), "--cycles", "ftp75,us06,udds",
-                          "--alpha", "5:85:5", "--jobs", "2", "--out", str(tmp_path / "o")],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hdpt",
+            "sweep-alpha",
+            str(HD16T),
+            "--cycles",
+            "ftp75,us06,udds",
+            "--alpha",
+            "5:85:5",
+            "--jobs",
+            "2",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     time.sleep(4.0)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=120)
@@ -331,10 +387,28 @@ def test_a_fuel_map_csv_with_holes_is_named_without_listing_them_all(tmp_path):
 
 @pytest.mark.slow
 def test_sigterm_to_the_whole_process_group_of_a_study(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "hdpt", "compare-schedules", str(HD16T), "--cycles", "long_haul_truck,nycc",
-                          "--candidate", "alpha=65,schedule=baseline_engine_speed", "--jobs", "2", "--log",
-                          "--out", str(tmp_path / "o")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         start_new_session=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hdpt",
+            "compare-schedules",
+            str(HD16T),
+            "--cycles",
+            "long_haul_truck,nycc",
+            "--candidate",
+            "alpha=65,schedule=baseline_engine_speed",
+            "--jobs",
+            "2",
+            "--log",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     time.sleep(6.0)
     os.killpg(p.pid, signal.SIGTERM)  # as a terminal's hang-up or a job scheduler does: every process at once
     _, err = p.communicate(timeout=120)

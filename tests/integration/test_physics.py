@@ -22,8 +22,16 @@ def test_energy_audit_closes_every_vehicle_and_cycle(vehicle, cycle):
     e = out.summary["energy_audit"]
     assert abs(e["residual_frac"]) < 1e-6  # "well under 1 %": the audit closes to round-off
     assert e["engine_work_positive_j"] > 0 and e["fuel_energy_j"] > e["engine_work_positive_j"]
-    for k in ("converter_loss_j", "gearbox_loss_j", "final_drive_loss_j", "clutch_slip_loss_j", "brake_j",
-              "rolling_resistance_j", "aero_drag_j", "accessory_j"):
+    for k in (
+        "converter_loss_j",
+        "gearbox_loss_j",
+        "final_drive_loss_j",
+        "clutch_slip_loss_j",
+        "brake_j",
+        "rolling_resistance_j",
+        "aero_drag_j",
+        "accessory_j",
+    ):
         assert e[k] >= -1e-6, k  # losses never create energy
     # ... and not at any single step either: every dissipative power is >= 0 up to round-off
     bad = {k: v for k, v in out.summary["loss_sign_check"].items() if v["negative_steps"]}

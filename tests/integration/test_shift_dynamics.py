@@ -22,10 +22,30 @@ from tests.conftest import HD16T, assert_approx, inputs_with, make_cycle, make_v
 
 RPM = math.pi / 30
 MPH = 0.44704
-KEEP = [LOG.time_s, LOG.spd_target_mps, LOG.pedal_throttle_frac, LOG.pedal_brake_frac, LOG.spd_engine_radps, LOG.trq_engine_nm,
-        LOG.fuel_cut, LOG.speed_ratio, LOG.trq_pump_nm, LOG.trq_turbine_nm, LOG.spd_turbine_radps, LOG.lockup, LOG.gear,
-        LOG.gear_target, LOG.shift_phase, LOG.spd_vehicle_mps, LOG.acc_vehicle_mps2, LOG.grade_frac, LOG.frc_rolling_n,
-        LOG.frc_aero_n, LOG.fuel_rate_kgps, LOG.pwr_accessory_w]
+KEEP = [
+    LOG.time_s,
+    LOG.spd_target_mps,
+    LOG.pedal_throttle_frac,
+    LOG.pedal_brake_frac,
+    LOG.spd_engine_radps,
+    LOG.trq_engine_nm,
+    LOG.fuel_cut,
+    LOG.speed_ratio,
+    LOG.trq_pump_nm,
+    LOG.trq_turbine_nm,
+    LOG.spd_turbine_radps,
+    LOG.lockup,
+    LOG.gear,
+    LOG.gear_target,
+    LOG.shift_phase,
+    LOG.spd_vehicle_mps,
+    LOG.acc_vehicle_mps2,
+    LOG.grade_frac,
+    LOG.frc_rolling_n,
+    LOG.frc_aero_n,
+    LOG.fuel_rate_kgps,
+    LOG.pwr_accessory_w,
+]
 COL = {c: i for i, c in enumerate(KEEP)}
 
 
@@ -70,7 +90,7 @@ def test_every_piston_fills_and_returns_over_many_steps(ftp):
                 fills.append(t[j] - t[i])
         for i in np.flatnonzero((p[1:] == 0) & (p[:-1] > 0)) + 1:  # released
             j = i + int(np.argmax(x[i:] <= 0.0))
-            if x[j] <= 0.0 and np.all(p[i:j + 1] == 0):
+            if x[j] <= 0.0 and np.all(p[i : j + 1] == 0):
                 returns.append(t[j] - t[i])
     assert len(fills) >= 100 and len(returns) >= 100
     assert min(fills) >= 0.1 and max(fills) <= 0.3  # MODEL.md §5: a heavy-duty AT fills in 0.1–0.3 s
@@ -211,8 +231,7 @@ def test_outside_check_catches_a_wrong_drag_area():
     # the kernel's accumulators close with any C_d·A; the log against the vehicle file does not
     inputs = load_inputs(HD16T)
     c = compile_run(inputs.vehicle, make_cycle([0, 30, 60], [0, 15, 15]), inputs.schedule, log_rate_hz=100)
-    bad = c.__class__(c.params._replace(veh=c.params.veh._replace(cda_m2=c.params.veh.cda_m2 * 3)), c.n_steps,
-                      c.clutch_names, c.gear_count)
+    bad = c.__class__(c.params._replace(veh=c.params.veh._replace(cda_m2=c.params.veh.cda_m2 * 3)), c.n_steps, c.clutch_names, c.gear_count)
     log = simulate(bad).log
     b = inputs.vehicle.body
     v = log[:, LOG.spd_vehicle_mps]
@@ -295,8 +314,7 @@ def test_pedal_activity_does_not_scale_with_the_step():
 
 def test_pressing_the_accelerator_during_a_coast_downshift_switches_to_the_power_on_profile():
     # a coast-downshift profile too weak to hold engine torque: the driver re-accelerates mid-shift
-    weak = make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(
-        time_s=[0, 0.16, 0.17, 5.0], pressure_bar=[2.5, 2.5, 1.3, 1.3]))
+    weak = make_vehicle(lambda d: d["gearbox"]["shift_profiles"]["coast_downshift"].update(time_s=[0, 0.16, 0.17, 5.0], pressure_bar=[2.5, 2.5, 1.3, 1.3]))
     inputs = inputs_with(vehicle=weak)
     c = compile_run(weak, make_cycle([0, 25, 60, 67, 90], [0, 14, 14, 7, 14]), inputs.schedule, log_rate_hz=1000)
     res = simulate(c)

@@ -66,8 +66,7 @@ def test_derive_schedule_cli_writes_a_valid_schedule_and_plots(tmp_path):
     assert (tmp_path / "hd16t_alpha65.fuel_rate.png").stat().st_size > 10_000
     assert (tmp_path / "hd16t_alpha65.shift_map.png").stat().st_size > 10_000
     # the written schedule drives a cycle
-    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--schedule", str(out), "--alpha", "65", "--no-log",
-                                  "--out", str(tmp_path / "runs")])
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--schedule", str(out), "--alpha", "65", "--no-log", "--out", str(tmp_path / "runs")])
     assert r.exit_code == 0, r.output
 
 
@@ -93,19 +92,49 @@ def test_sweep_json_plots_and_parallel_equals_serial(tmp_path):
 
 
 def test_compare_json_and_definitions(tmp_path):
-    r = CliRunner().invoke(main, ["compare-schedules", str(HD16T), "--cycles", str(SHORT), "--method", "quasi-static",
-                                  "--baseline", "alpha=40,schedule=baseline_engine_speed",
-                                  "--candidate", "alpha=40,schedule=derived", "--candidate", "alpha=65,schedule=hd16t_speed_throttle",
-                                  "--out", str(tmp_path), "--jobs", "2", "--log"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "compare-schedules",
+            str(HD16T),
+            "--cycles",
+            str(SHORT),
+            "--method",
+            "quasi-static",
+            "--baseline",
+            "alpha=40,schedule=baseline_engine_speed",
+            "--candidate",
+            "alpha=40,schedule=derived",
+            "--candidate",
+            "alpha=65,schedule=hd16t_speed_throttle",
+            "--out",
+            str(tmp_path),
+            "--jobs",
+            "2",
+            "--log",
+        ],
+    )
     assert r.exit_code == 0, r.output
     c = json.loads((tmp_path / "compare.json").read_text())
     assert c["baseline"]["name"] == "a40_baseline_engine_speed"
     assert [row["name"] for row in c["rows"]] == ["a40_derived", "a65_hd16t_speed_throttle"]
     b = c["baseline"]["cycles"]["nycc"]
     for row in c["rows"]:
-        assert set(row) == {"cycle", "name", "alpha_deg", "schedule", "fuel_kg", "fuel_l_per_100km", "fuel_saving_pct",
-                            "fuel_economy_gain_pct", "shift_count", "speed_error_rms_mps", "trace_violation_s",
-                            "tracks_as_well_as_baseline", *DRIVABILITY_KEYS}
+        assert set(row) == {
+            "cycle",
+            "name",
+            "alpha_deg",
+            "schedule",
+            "fuel_kg",
+            "fuel_l_per_100km",
+            "fuel_saving_pct",
+            "fuel_economy_gain_pct",
+            "shift_count",
+            "speed_error_rms_mps",
+            "trace_violation_s",
+            "tracks_as_well_as_baseline",
+            *DRIVABILITY_KEYS,
+        }
         assert row["pedal_handovers"] > 0 and row["slip_energy_total_kj"] > 0  # drivability beside fuel
         assert row["fuel_saving_pct"] == pytest.approx(100 * (1 - row["fuel_kg"] / b["fuel_kg"]))
     assert (tmp_path / "compare.png").stat().st_size > 10_000

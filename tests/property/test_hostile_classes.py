@@ -13,17 +13,20 @@ from hdpt.errors import ConfigError, UsageError
 from hdpt.study.runner import parse_alphas, parse_config
 from tests.conftest import HD16T, make_vehicle
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
-                    derandomize=True)
-NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**30, 10**30))
+SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture], derandomize=True)
+NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**30), 10**30))
 
 
 @SETTINGS
 @given(st.lists(NUMBERS, min_size=2, max_size=6), st.lists(NUMBERS, min_size=2, max_size=6))
 def test_any_cycle_numbers_load_or_fail_cleanly(tmp_path_factory, times, speeds):
     p = tmp_path_factory.mktemp("c") / "c.yaml"
-    p.write_text(f"schema_version: 1\nname: c\ntime_s: {[repr(float(t)) for t in times]}\nspeed_mps: {[repr(float(v)) for v in speeds]}\n"
-                 .replace("'nan'", ".nan").replace("'inf'", ".inf").replace("'-inf'", "-.inf").replace("'", ""))
+    p.write_text(
+        f"schema_version: 1\nname: c\ntime_s: {[repr(float(t)) for t in times]}\nspeed_mps: {[repr(float(v)) for v in speeds]}\n".replace("'nan'", ".nan")
+        .replace("'inf'", ".inf")
+        .replace("'-inf'", "-.inf")
+        .replace("'", "")
+    )
     try:
         c = load_cycle(p)
     except ConfigError:

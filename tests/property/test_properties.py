@@ -83,8 +83,9 @@ def test_physics_holds_for_any_valid_vehicle_and_cycle(vehicle, cycle):
 @SETTINGS
 @given(vehicles(), cycles())
 def test_more_mass_never_less_fuel(vehicle, cycle):
-    heavier = vehicle.model_copy(update={"body": vehicle.body.model_copy(update={
-        "mass_kg": vehicle.body.mass_kg * 1.25})})  # the brake is a deceleration capability: it scales
+    heavier = vehicle.model_copy(
+        update={"body": vehicle.body.model_copy(update={"mass_kg": vehicle.body.mass_kg * 1.25})}
+    )  # the brake is a deceleration capability: it scales
     assert _run(heavier, cycle).summary["fuel_kg"] >= _run(vehicle, cycle).summary["fuel_kg"]
 
 
@@ -129,8 +130,7 @@ def mutate(rng: random.Random, text: str) -> str:
     return "".join(lines)
 
 
-FUZZED = [("vehicle", HD16T, 40), ("schedule", ROOT / "schedules" / "hd16t_speed_throttle.yaml", 15),
-          ("schedule", SCHEDULE, 10), ("cycle", SHORT_CYCLE, 15)]
+FUZZED = [("vehicle", HD16T, 40), ("schedule", ROOT / "schedules" / "hd16t_speed_throttle.yaml", 15), ("schedule", SCHEDULE, 10), ("cycle", SHORT_CYCLE, 15)]
 CASES = [(kind, path, seed) for kind, path, n in FUZZED for seed in range(n)]
 
 
@@ -142,8 +142,9 @@ def test_fuzzed_file_gives_a_run_or_a_clean_error(tmp_path, kind, path, seed):
     if kind == "cycle":
         (tmp_path / "nycc.csv").write_text((ROOT / "cycles" / "nycc.csv").read_text())
     files = {"vehicle": HD16T, "cycle": SHORT_CYCLE, "schedule": SCHEDULE, kind: target}
-    r = CliRunner().invoke(main, ["run", str(files["vehicle"]), "--cycle", str(files["cycle"]), "--schedule",
-                                  str(files["schedule"]), "--no-log", "--out", str(tmp_path / "o")])
+    r = CliRunner().invoke(
+        main, ["run", str(files["vehicle"]), "--cycle", str(files["cycle"]), "--schedule", str(files["schedule"]), "--no-log", "--out", str(tmp_path / "o")]
+    )
     # a valid run (0), bad input (2) or a reported numerical fault (3) — never a traceback
     assert r.exit_code in (0, 2, 3), r.output
     assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)

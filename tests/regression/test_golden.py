@@ -19,9 +19,23 @@ from tests.conftest import CYCLES, SCHEDULES, VEHICLES, shipped_case, shipped_ru
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("HDPT_UPDATE_GOLDEN") == "1"
 RTOL = 1e-6  # the kernel is deterministic; this allows only round-off across platforms
-KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "target_distance_km", "shift_count", "time_in_gear_s",
-        "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s", "fuel_map_outside_s", "avg_bsfc_g_per_kwh",
-        "energy_audit", "driver", "shift_quality", "loss_sign_check")
+KEYS = (
+    "fuel_kg",
+    "fuel_l_per_100km",
+    "distance_km",
+    "target_distance_km",
+    "shift_count",
+    "time_in_gear_s",
+    "speed_error_rms_mps",
+    "speed_error_max_mps",
+    "trace_violation_s",
+    "fuel_map_outside_s",
+    "avg_bsfc_g_per_kwh",
+    "energy_audit",
+    "driver",
+    "shift_quality",
+    "loss_sign_check",
+)
 ENERGY_ABS_J = 1e-3  # energy terms near zero (grade on flat cycles, the residual) compared absolutely
 
 CASES = [(v, c, s) for v in VEHICLES for c in CYCLES for s in SCHEDULES]

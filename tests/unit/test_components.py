@@ -22,15 +22,14 @@ def tc(**kw):
 
 
 def tc_torques(conv, n_pump_rpm, n_turbine_rpm):
-    return torques(conv.ratio_axis, conv.torque_ratio, conv.capacity_nms2, conv.has_overrun,
-                   n_pump_rpm * RPM, n_turbine_rpm * RPM, 0)
+    return torques(conv.ratio_axis, conv.torque_ratio, conv.capacity_nms2, conv.has_overrun, n_pump_rpm * RPM, n_turbine_rpm * RPM, 0)
 
 
 def _params(spec):
     from hdpt.model.torque_converter import ConverterParams
+
     cap = converter_capacity_nms2(spec)
-    return ConverterParams(np.array(spec.speed_ratio), np.array(spec.torque_ratio), cap, int(spec.speed_ratio[-1] > 1),
-                           0.5, np.zeros(4, np.int64), 2.0, 1e9)
+    return ConverterParams(np.array(spec.speed_ratio), np.array(spec.torque_ratio), cap, int(spec.speed_ratio[-1] > 1), 0.5, np.zeros(4, np.int64), 2.0, 1e9)
 
 
 def test_converter_torque_at_known_ratio():
@@ -46,22 +45,36 @@ def test_converter_torque_at_known_ratio():
 
 
 def test_three_capacity_forms_agree():
-    ref = converter_capacity_nms2(tc(capacity_form="reference_torque", input_torque_at_reference_nm=[400.0, 300.0, 10.0, 0.0],
-                                     speed_ratio=[0.0, 0.5, 0.9, 1.0], torque_ratio=[2.0, 1.5, 1.05, 1.0]))
+    ref = converter_capacity_nms2(
+        tc(
+            capacity_form="reference_torque",
+            input_torque_at_reference_nm=[400.0, 300.0, 10.0, 0.0],
+            speed_ratio=[0.0, 0.5, 0.9, 1.0],
+            torque_ratio=[2.0, 1.5, 1.05, 1.0],
+        )
+    )
     kf = [1000 / math.sqrt(t) for t in T_REF[:2]] + [1000 / math.sqrt(10.0)]
-    k_form = converter_capacity_nms2(tc(capacity_form="k_factor", k_factor_rpm_per_sqrt_nm=kf,
-                                        speed_ratio=[0.0, 0.5, 0.9], torque_ratio=[2.0, 1.5, 1.05]))
+    k_form = converter_capacity_nms2(tc(capacity_form="k_factor", k_factor_rpm_per_sqrt_nm=kf, speed_ratio=[0.0, 0.5, 0.9], torque_ratio=[2.0, 1.5, 1.05]))
     assert k_form == pytest.approx(ref[:3], rel=1e-12)
     rho, d = 860.0, 0.4
     lam = [t / (rho * 9.81 * 1000.0**2 * d**5) for t in (400.0, 300.0, 10.0)]  # T = λ ρ g n² D⁵, n in rpm
-    pf = converter_capacity_nms2(tc(capacity_form="performance_factor", performance_factor=lam, oil_density_kg_per_m3=rho,
-                                    diameter_m=d, speed_ratio=[0.0, 0.5, 0.9], torque_ratio=[2.0, 1.5, 1.05]))
+    pf = converter_capacity_nms2(
+        tc(
+            capacity_form="performance_factor",
+            performance_factor=lam,
+            oil_density_kg_per_m3=rho,
+            diameter_m=d,
+            speed_ratio=[0.0, 0.5, 0.9],
+            torque_ratio=[2.0, 1.5, 1.05],
+        )
+    )
     assert pf == pytest.approx(ref[:3], rel=1e-12)
 
 
 def test_overrun_without_rows_mirrors_and_dissipates():
-    conv = _params(tc(capacity_form="reference_torque", input_torque_at_reference_nm=[400.0, 300.0, 0.0],
-                      speed_ratio=[0.0, 0.5, 1.0], torque_ratio=[2.0, 1.5, 1.0]))
+    conv = _params(
+        tc(capacity_form="reference_torque", input_torque_at_reference_nm=[400.0, 300.0, 0.0], speed_ratio=[0.0, 0.5, 1.0], torque_ratio=[2.0, 1.5, 1.0])
+    )
     # i = 2: T_p = T_t = −C(1/i)·ω_t², C(0.5) = 300 N·m at 1000 rpm; ω_t = 2000 rpm
     t_p, t_t, i, _ = tc_torques(conv, 1000, 2000)
     assert i == pytest.approx(2.0)
@@ -70,13 +83,16 @@ def test_overrun_without_rows_mirrors_and_dissipates():
     assert loss > 0
 
 
-@pytest.mark.parametrize("bad, msg", [
-    (dict(torque_ratio=[2.0, 2.1, 1.0, 1.0]), "efficiency K·i = 1.0500 exceeds 1"),
-    (dict(speed_ratio=[0.0, 0.6, 0.5, 1.5]), "strictly increasing"),
-    (dict(input_torque_at_reference_nm=[400.0, 300.0, 0.0, 50.0]), "over-run capacity must be <= 0"),
-    # every row is fine, but K rises from 0.95 at coupling: K·i < 1 just above i = 1 creates energy
-    (dict(torque_ratio=[2.0, 1.5, 0.95, 1.0]), r"interpolated curve creates energy: efficiency K·i = 0\.9\d+ is below 1"),
-])
+@pytest.mark.parametrize(
+    "bad, msg",
+    [
+        (dict(torque_ratio=[2.0, 2.1, 1.0, 1.0]), "efficiency K·i = 1.0500 exceeds 1"),
+        (dict(speed_ratio=[0.0, 0.6, 0.5, 1.5]), "strictly increasing"),
+        (dict(input_torque_at_reference_nm=[400.0, 300.0, 0.0, 50.0]), "over-run capacity must be <= 0"),
+        # every row is fine, but K rises from 0.95 at coupling: K·i < 1 just above i = 1 creates energy
+        (dict(torque_ratio=[2.0, 1.5, 0.95, 1.0]), r"interpolated curve creates energy: efficiency K·i = 0\.9\d+ is below 1"),
+    ],
+)
 def test_converter_table_rejected(bad, msg):
     with pytest.raises(ValueError, match=msg):
         tc(**{"capacity_form": "reference_torque", "input_torque_at_reference_nm": T_REF, **bad})
@@ -127,6 +143,7 @@ def test_piston_is_exact_for_any_step():
 def test_shift_type_profiles():
     gb = gearbox_params(make_vehicle(), 1e-3)
     from hdpt.model.gearbox import ST_COAST_DOWN, ST_POWER_ON_UP
+
     # power-on upshift: 2.5 bar fill for 0.16 s, then 3 → 7 bar over 0.17–0.8 s, held after
     assert profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, ST_POWER_ON_UP, 0.1) == pytest.approx(2.5e5)
     assert profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, ST_POWER_ON_UP, 0.485) == pytest.approx(5e5)

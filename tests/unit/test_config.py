@@ -87,14 +87,25 @@ BAD = [
     # (PyYAML, which the schema check here uses, reads 1.0e9 as a string: the schema is not asked)
     Bad("above range", _edit("mass_kg: 16000.0", "mass_kg: 1.0e9"), "body.mass_kg", "Input should be less than", "mass_kg: 1.0e9"),
     Bad("radius", _edit("wheel_radius_m: 0.488", "wheel_radius_m: 0.0"), "body.wheel_radius_m", "greater than 0.2", "wheel_radius_m: 0.0", "minimum"),
-    Bad("misspelt key", _edit("  idle_speed_rpm: 600.0", "  idle_speed_rpm: 600.0\n  idle_speed_rmp: 600.0"), "engine.idle_speed_rmp",
-        "unknown key", "idle_speed_rmp: 600.0", "idle_speed_rmp"),
+    Bad(
+        "misspelt key",
+        _edit("  idle_speed_rpm: 600.0", "  idle_speed_rpm: 600.0\n  idle_speed_rmp: 600.0"),
+        "engine.idle_speed_rmp",
+        "unknown key",
+        "idle_speed_rmp: 600.0",
+        "idle_speed_rmp",
+    ),
     Bad("schema version", _edit("schema_version: 1", "schema_version: 7"), "schema_version", "Input should be 1", "schema_version: 7", "1 was expected"),
-    Bad("non-monotone", _edit("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"),
-        "engine.torque_time_constant.speed_rpm[2]", "strictly increasing"),
+    Bad(
+        "non-monotone",
+        _edit("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"),
+        "engine.torque_time_constant.speed_rpm[2]",
+        "strictly increasing",
+    ),
     Bad("efficiency", _efficiency_above_one, "torque_converter.torque_ratio[10]", "efficiency K·i = 1.2000 exceeds 1"),
-    Bad("time backwards", "schema_version: 1\nname: back\ntime_s: [0, 1, 3, 2]\nspeed_mps: [0, 1, 2, 3]\n", "time_s[3]",
-        "time runs backwards", 3, kind="cycle"),
+    Bad(
+        "time backwards", "schema_version: 1\nname: back\ntime_s: [0, 1, 3, 2]\nspeed_mps: [0, 1, 2, 3]\n", "time_s[3]", "time runs backwards", 3, kind="cycle"
+    ),
     Bad("no such file", None, None, "file does not exist", None),
 ]
 
@@ -160,8 +171,10 @@ def test_schedule_kind_needs_its_section(tmp_path):
 
 
 def test_schedule_downshift_below_upshift(tmp_path):
-    text = ("schema_version: 1\nname: s\nkind: speed_throttle\nspeed_throttle:\n  lines:\n"
-            "    - {from_gear: 1, pedal_pct: [0, 100], upshift_speed_mph: [10, 15], downshift_speed_mph: [11, 12]}\n")
+    text = (
+        "schema_version: 1\nname: s\nkind: speed_throttle\nspeed_throttle:\n  lines:\n"
+        "    - {from_gear: 1, pedal_pct: [0, 100], upshift_speed_mph: [10, 15], downshift_speed_mph: [11, 12]}\n"
+    )
     with pytest.raises(ConfigError, match="must lie below the upshift line"):
         load_schedule(write(tmp_path, "s.yaml", text))
 
@@ -170,7 +183,8 @@ def test_tables_from_csv_equal_inline(tmp_path):
     d = yaml.safe_load(HD16T_TEXT)
     fm = d["engine"]["fuel_map"]
     rows = ["speed_rpm,torque_nm,fuel_g_per_s"] + [
-        f"{n},{t},{fm['fuel_g_per_s'][i][j]}" for i, n in enumerate(fm["speed_rpm"]) for j, t in enumerate(fm["torque_nm"])]
+        f"{n},{t},{fm['fuel_g_per_s'][i][j]}" for i, n in enumerate(fm["speed_rpm"]) for j, t in enumerate(fm["torque_nm"])
+    ]
     (tmp_path / "fuel.csv").write_text("\n".join(rows) + "\n")
     fl = d["engine"]["full_load"]
     (tmp_path / "fl.csv").write_text("speed_rpm,torque_nm\n" + "".join(f"{n},{t}\n" for n, t in zip(fl["speed_rpm"], fl["torque_nm"])))

@@ -136,8 +136,7 @@ def test_drive_locked_accelerates_one_rigid_mass():
     veh, gb = P.veh, P.gb
     x[X.spd_vehicle] = 5.0
     t_t = 800.0
-    v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio, t_stage = K.drive_locked(P, x, s, ev, 1.0, 1e-3, 1e9, 0.0, t_t, 0.0,
-                                                                                  100.0, 900.0, 200.0, 0.0)
+    v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio, t_stage = K.drive_locked(P, x, s, ev, 1.0, 1e-3, 1e9, 0.0, t_t, 0.0, 100.0, 900.0, 200.0, 0.0)
     r = veh.wheel_radius_m
     g = gb.ratio[0] * veh.final_ratio / r
     m_eff = veh.mass_kg + veh.wheel_inertia_kgm2 / r**2 + P.tc.turbine_inertia_kgm2 * g * g
@@ -164,8 +163,7 @@ def test_engine_speed_explicit_on_fine_steps_and_backward_euler_on_long_ones():
 
 
 def test_lockup_engagement_conserves_momentum():
-    veh = make_vehicle(lambda d: d["torque_converter"].update(lockup={"gears": [3, 4], "min_speed_ratio": 0.85,
-                                                                        "min_engine_speed_rpm": 1000.0}))
+    veh = make_vehicle(lambda d: d["torque_converter"].update(lockup={"gears": [3, 4], "min_speed_ratio": 0.85, "min_engine_speed_rpm": 1000.0}))
     inp = inputs_with(vehicle=veh)
     c = compile_run(inp.vehicle, inp.cycle, inp.schedule, dt_s=1e-3, log_rate_hz=0)
     P = c.params
@@ -192,9 +190,35 @@ def test_accumulate_integrates_fuel_and_the_tracking_error():
     w[LOG.fuel_rate_kgps] = 0.002
     w[LOG.spd_error_mps] = 0.5
     x[X.spd_vehicle] = 3.0
-    fault = K.phase_accumulate(P, x, s, acc, w, ev, t=1.0, dt=0.01, k_filt=0.2, gear=0, locked_up=False, t_p=0.0, t_t=0.0, t_aux=0.0,
-                               v_mid=3.0, w_t_mid=0.0, w_e_mid=0.0, fric=0.0, acc_v=0.0, t_go=0.0, f_w=0.0, ratio_used=1.0,
-                               t_stage=0.0, p_clutch=0.0, e_clutch=0.0, e_snap=0.0, outside=False)
+    fault = K.phase_accumulate(
+        P,
+        x,
+        s,
+        acc,
+        w,
+        ev,
+        t=1.0,
+        dt=0.01,
+        k_filt=0.2,
+        gear=0,
+        locked_up=False,
+        t_p=0.0,
+        t_t=0.0,
+        t_aux=0.0,
+        v_mid=3.0,
+        w_t_mid=0.0,
+        w_e_mid=0.0,
+        fric=0.0,
+        acc_v=0.0,
+        t_go=0.0,
+        f_w=0.0,
+        ratio_used=1.0,
+        t_stage=0.0,
+        p_clutch=0.0,
+        e_clutch=0.0,
+        e_snap=0.0,
+        outside=False,
+    )
     assert fault == 0
     assert acc[A.fuel_kg] == pytest.approx(2e-5) and acc[A.err_sq] == pytest.approx(0.25 * 0.01) and acc[A.time_s] == 0.01
     assert x[X.dist] == pytest.approx(0.03)

@@ -67,10 +67,18 @@ def test_parse_alphas(text, alphas):
     assert parse_alphas(text) == alphas
 
 
-@pytest.mark.parametrize("text, msg", [("5:85:0", "step must be > 0"), ("0:90:10", "strictly between 0 and 90"),
-                                       ("95", "strictly between"), ("a:b", "expected start:stop:step"),
-                                       ("5:85:1e-8", "than the limit of 90"), ("-1e308:1e308:1e306", "than the limit of 90"),
-                                       ("5:inf:10", "finite numbers")])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("5:85:0", "step must be > 0"),
+        ("0:90:10", "strictly between 0 and 90"),
+        ("95", "strictly between"),
+        ("a:b", "expected start:stop:step"),
+        ("5:85:1e-8", "than the limit of 90"),
+        ("-1e308:1e308:1e306", "than the limit of 90"),
+        ("5:inf:10", "finite numbers"),
+    ],
+)
 def test_bad_alpha_text_is_refused(tmp_path, text, msg):
     with pytest.raises(UsageError, match=re.escape(msg)):  # the parser ...
         parse_alphas(text)
