@@ -40,50 +40,39 @@ def timed_cli(args, env) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--modes", default="fixed,adaptive")
     a = ap.parse_args()
+    med = statistics.median
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "HDPT_CACHE_DIR": str(Path(tmp) / "cache")}
         env.pop("NUMBA_CACHE_DIR", None)
         out = str(Path(tmp) / "runs")
         cold, cold_mb = timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], env)
-        warm_runs = [timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], env) for _ in range(a.repeat)]
-        warm = [w for w, _ in warm_runs]
-        peak_mb = max(m for _, m in warm_runs)
-        mcap_mb = (Path(out) / "hd16t-ftp75-baseline_engine_speed.mcap").stat().st_size / 1e6
-
-        os.environ.update(env)
-        from hdpt import api  # imported after the cache folder is set
-
-        inputs = api.load_inputs(ROOT / "vehicles/hd16t.yaml")
-        api.run(inputs, out_dir=out)  # warm
-        no_log, with_log = [], []
-        for _ in range(a.repeat):
-            t0 = time.perf_counter()
-            api.run(inputs, out_dir=out, write_log=False)
-            no_log.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            api.run(inputs, out_dir=out)
-            with_log.append(time.perf_counter() - t0)
-    med = statistics.median
-    print(
-        json.dumps(
-            {
-                "bench": "run_end_to_end",
-                "command": "hdpt run vehicles/hd16t.yaml",
-                "repeat": a.repeat,
-                "first_run_with_compile_s": round(cold, 3),
-                "warm_run_median_s": round(med(warm), 3),
-                "warm_run_min_s": round(min(warm), 3),
-                "jit_compile_s_estimate": round(cold - med(warm), 3),
-                "peak_rss_mb_warm": round(peak_mb, 1),
-                "peak_rss_mb_first_run": round(cold_mb, 1),
-                "mcap_mb": round(mcap_mb, 2),
-                "in_process_no_log_median_s": round(med(no_log), 3),
-                "in_process_with_log_median_s": round(med(with_log), 3),
-                "log_writing_s": round(med(with_log) - med(no_log), 3),
-            }
-        )
-    )
+        for mode in a.modes.split(","):
+            cmd = ["run", "vehicles/hd16t.yaml", "--out", out, "--stepping", mode]
+            warm_runs = [timed_cli(cmd, env) for _ in range(a.repeat)]
+            no_log_runs = [timed_cli([*cmd, "--no-log"], env) for _ in range(a.repeat)]
+            stem = "hd16t-ftp75-baseline_engine_speed" + ("" if mode == "fixed" else f"-{mode}")
+            mcap_mb = (Path(out) / f"{stem}.mcap").stat().st_size / 1e6
+            print(
+                json.dumps(
+                    {
+                        "bench": "run_end_to_end",
+                        "command": f"hdpt run vehicles/hd16t.yaml --stepping {mode}",
+                        "repeat": a.repeat,
+                        "first_run_with_compile_s": round(cold, 3) if mode == "fixed" else None,
+                        "jit_compile_s_estimate": round(cold - med(w for w, _ in warm_runs), 3) if mode == "fixed" else None,
+                        "warm_run_median_s": round(med(w for w, _ in warm_runs), 3),
+                        "warm_run_min_s": round(min(w for w, _ in warm_runs), 3),
+                        "warm_no_log_median_s": round(med(w for w, _ in no_log_runs), 3),
+                        "warm_no_log_min_s": round(min(w for w, _ in no_log_runs), 3),
+                        "peak_rss_mb_warm": round(max(m for _, m in warm_runs), 1),
+                        "peak_rss_mb_first_run": round(cold_mb, 1),
+                        "mcap_mb": round(mcap_mb, 2),
+                    }
+                ),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

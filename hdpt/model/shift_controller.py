@@ -114,26 +114,23 @@ def target_gear(
     if time_in_gear_s < p.min_time_in_gear_s:
         return gear
     sig = spd_engine_radps if p.signal_engine == 1 else spd_turbine_radps
+    # one step from ``gear``; with skips allowed, keep stepping in the same direction while the
+    # gear reached would itself shift on, at the speed it will have. Written as one loop so that
+    # each rule appears once (the kernel inlines this function: its size is compile time)
+    g = gear
     step = 0
-    if gear + 1 < p.n_gears and _wants_up(p, up, l_pedal, l_up, l_len, gear, spd_mps, pedal, sig, spd_out_radps * ratios[gear + 1]):
-        if can_hold(p, fl_axis, fl_trq, ratios[gear + 1], effs[gear + 1], wheel_factor, spd_out_radps * ratios[gear + 1], frc_road_n):
+    while True:
+        sig_g = sig if g == gear else sig * ratios[g] / ratios[gear]
+        if step >= 0 and g + 1 < p.n_gears and _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, sig_g, spd_out_radps * ratios[g + 1]):
+            if not can_hold(p, fl_axis, fl_trq, ratios[g + 1], effs[g + 1], wheel_factor, spd_out_radps * ratios[g + 1], frc_road_n):
+                break  # wanted, but the next gear could not hold the speed: no upshift (and no downshift)
             step = 1
-    elif gear > 0 and _wants_down(p, down, l_pedal, l_down, l_len, gear, spd_mps, pedal, sig, spd_out_radps * ratios[gear - 1]):
-        step = -1
-    g = gear + step
-    if p.allow_skips == 1 and step != 0:
-        # keep stepping while the gear reached would itself shift on, at the speed it will have
-        while 0 <= g + step < p.n_gears:
-            sig_g = sig * ratios[g] / ratios[gear]
-            nxt_in = spd_out_radps * ratios[g + step]
-            if (
-                step > 0
-                and _wants_up(p, up, l_pedal, l_up, l_len, g, spd_mps, pedal, sig_g, nxt_in)
-                and can_hold(p, fl_axis, fl_trq, ratios[g + 1], effs[g + 1], wheel_factor, nxt_in, frc_road_n)
-            ):
-                g += 1
-            elif step < 0 and _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, sig_g, nxt_in):
-                g -= 1
-            else:
-                break
+            g += 1
+        elif step <= 0 and g > 0 and _wants_down(p, down, l_pedal, l_down, l_len, g, spd_mps, pedal, sig_g, spd_out_radps * ratios[g - 1]):
+            step = -1
+            g -= 1
+        else:
+            break
+        if p.allow_skips == 0:
+            break
     return g

@@ -846,7 +846,7 @@ def steps_to_take(P, x, s, w, k, k1, t):
     return n
 
 
-@inlined
+@compiled
 def shift_ahead(P, x, s, w, horizon_s):
     """Would the shift controller command a shift within ``horizon_s``? Asked with the speeds
     extrapolated by the last step's acceleration, so that a shift starts on the fine step where its
