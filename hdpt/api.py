@@ -92,9 +92,10 @@ class RunOutput:
 
 
 STEPPING = ("fixed", "adaptive")
+MAX_LONG_STEP_S = 0.2  # adaptive stepping's longest long step (README, Adaptive stepping)
 
 
-def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed") -> str:
+def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> str:
     """``vehicle-cycle-schedule``, plus every override that changes the result (α, step), so two
     different runs never share an output name."""
     stem = f"{inputs.vehicle.name}-{inputs.cycle.name}-{inputs.schedule.name}"
@@ -103,7 +104,7 @@ def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float =
     if dt_s != 1e-3:
         stem += f"-dt{s_to_ms(dt_s):g}ms"
     if stepping != "fixed":
-        stem += f"-{stepping}"
+        stem += f"-{stepping}" + (f"{s_to_ms(dt_long_s):g}ms" if dt_long_s != DT_LONG_S else "")
     return stem
 
 
@@ -133,8 +134,8 @@ def run(
         raise UsageError(f"log rate {log_rate_hz:g} Hz must be 0 (no rows) or within 0.001 Hz – 1 MHz")
     if stepping not in STEPPING:
         raise UsageError(f"stepping {stepping!r} is not one of {', '.join(STEPPING)}")
-    if not math.isfinite(dt_long_s) or not dt_s <= dt_long_s <= 1.0:
-        raise UsageError(f"long step {dt_long_s * 1e3:g} ms must lie between the step ({dt_s * 1e3:g} ms) and 1000 ms")
+    if stepping == "adaptive":
+        check_long_step(dt_s, dt_long_s)
     t0 = time.perf_counter()
     compiled = compile_run(
         veh,
@@ -150,7 +151,7 @@ def run(
         dt_long_s=dt_long_s,
     )
     timings = {"compile_s": time.perf_counter() - t0}
-    stem = name or output_stem(inputs, alpha, dt_s, stepping)
+    stem = name or output_stem(inputs, alpha, dt_s, stepping, dt_long_s)
     files = RunFiles(out_dir, stem, write_log=write_log, log_rows=compiled.n_steps // compiled.params.log_every + 1 if write_log else 0)
     try:
         log = files.open_log(
@@ -212,7 +213,19 @@ def _config_docs(inputs: RunInputs, alpha: float) -> dict[str, dict]:
     return {"vehicle": veh, "cycle": inputs.cycle.model_dump(mode="json"), "schedule": inputs.schedule.model_dump(mode="json")}
 
 
-def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float) -> dict[str, str]:
+def check_long_step(dt_s: float, dt_long_s: float) -> None:
+    """Adaptive stepping's long step: a whole number of fine steps, at most MAX_LONG_STEP_S."""
+    if not math.isfinite(dt_long_s) or not dt_s <= dt_long_s <= MAX_LONG_STEP_S:
+        raise UsageError(
+            f"long step {s_to_ms(dt_long_s):g} ms must lie between the step ({s_to_ms(dt_s):g} ms) and {s_to_ms(MAX_LONG_STEP_S):g} ms "
+            "(beyond that the driver and the shift controller react too late: FTP-75 fuel rises 1.9 % at 300 ms)"
+        )
+    n = dt_long_s / dt_s
+    if abs(n - round(n)) > 1e-6 * n:
+        raise UsageError(f"long step {s_to_ms(dt_long_s):g} ms is not a whole number of {s_to_ms(dt_s):g} ms steps")
+
+
+def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> dict[str, str]:
     return {
         "hdpt_version": __version__,
         "vehicle": inputs.vehicle.name,
@@ -226,6 +239,8 @@ def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: flo
         "alpha_deg": f"{alpha:g}",
         "alpha_scale_nm_per_rpm": f"{inputs.vehicle.engine_controller.alpha_scale_nm_per_rpm:g}",
         "dt_s": f"{dt_s:g}",
+        "stepping": stepping,
+        "dt_long_s": f"{dt_long_s:g}" if stepping == "adaptive" else "",
         "log_rate_hz": f"{log_rate_hz:g}",
         "units": "SI; field names carry the unit (_mps, _radps, _nm, _w, _kgps, _pa, _m, _n, _frac)",
     }

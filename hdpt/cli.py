@@ -109,13 +109,17 @@ def main() -> None:
     show_default=True,
     help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).",
 )
-@click.option("--dt-long-ms", type=float, default=50.0, show_default=True, help="Adaptive stepping's long step, ms.")
+@click.option("--dt-long-ms", type=float, default=None, help="Adaptive stepping's long step, ms (default 50; at most 200).")
 def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
     from hdpt.units import ms_to_s
 
+    if dt_long_ms is not None and stepping != "adaptive":
+        from hdpt.errors import UsageError
+
+        raise UsageError("--dt-long-ms is adaptive stepping's long step: give --stepping adaptive with it")
     inputs = api.load_inputs(vehicle, cycle, schedule)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
@@ -129,7 +133,7 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
             progress=bar,
             strict=strict,
             stepping=stepping,
-            dt_long_s=ms_to_s(dt_long_ms),
+            dt_long_s=api.DT_LONG_S if dt_long_ms is None else ms_to_s(dt_long_ms),
         )
     finally:
         bar.close()
@@ -297,6 +301,7 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
                 f"{c}: α = {', '.join(f'{a:g}°' for a in ex)} left out of 'best α': more time outside the "
                 "trace tolerance than the best-tracking α (they save fuel by driving less)"
             )
+    click.echo(f"runs on {stepping} stepping")
     for p in (out / "sweep.json", out / "sweep.csv", png):
         click.echo(f"wrote {p}")
 
@@ -378,6 +383,7 @@ def compare_schedules(
                 ]
             )
     _print_table(["cycle", "configuration", "shifts", "duration p95", "|Δa| p95", "jerk p95", "slip energy"], rows)
+    click.echo(f"runs on {stepping} stepping")
     for p in (out / "compare.json", out / "compare.csv", png):
         click.echo(f"wrote {p}")
 

@@ -193,6 +193,15 @@ def format_table(s: dict) -> str:
         ("vehicle / cycle / schedule", f"{s['vehicle']} / {s['cycle']} / {s['schedule']}"),
         ("throttle slope α", f"{s['alpha_deg']:g}° (scale {s['alpha_scale_nm_per_rpm']:g} N·m/rpm)"),
         ("step / duration", f"{s_to_ms(s['dt_s']):g} ms / {s['duration_s']:.1f} s"),
+        (
+            "stepping",
+            f"{s['stepping']['mode']}"
+            + (
+                f", {s_to_ms(s['stepping']['dt_long_s']):g} ms long steps ({s['stepping']['kernel_steps']:,} kernel steps)"
+                if s["stepping"]["mode"] == "adaptive"
+                else ""
+            ),
+        ),
         ("fuel", f"{s['fuel_kg']:.4f} kg = {s['fuel_l']:.3f} L"),
         (
             "fuel economy",
