@@ -147,6 +147,11 @@ def test_bad_vehicle_values(tmp_path, change, msg):
     [
         (["run", HD16T, "--dt-ms", "nan", "--no-log"], "outside (0, 100] ms"),
         (["run", HD16T, "--dt-ms", "1e-300", "--no-log"], "exceed the limit of 5e+08 steps"),
+        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "300", "--no-log"], "and 200 ms"),
+        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "33.3", "--no-log"], "not a whole number of 1 ms steps"),
+        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "0.5", "--no-log"], "between the step"),
+        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "inf", "--no-log"], "between the step"),
+        (["run", HD16T, "--dt-long-ms", "20", "--no-log"], "give --stepping adaptive"),
         (["run", HD16T, "--log-rate-hz", "nan", "--no-log"], "log rate"),
         (["run", HD16T, "--cycle", "", "--no-log"], "--cycle is empty"),
         (["run", HD16T, "--cycle", ROOT / "cycles" / "nycc.csv", "--no-log"], "looks like a CSV table: wrap it in a cycle file"),
