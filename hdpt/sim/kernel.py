@@ -198,13 +198,8 @@ def phase_driver(P, x, s, acc, w, t, dt):
     if brake_on != s[S.brake_on]:
         acc[A.brake_toggles] += 1.0
         s[S.brake_on] = brake_on
-    w[LOG.time_s] = t
     w[LOG.spd_target_mps] = v_tgt
-    w[LOG.pedal_throttle_frac] = thr
-    w[LOG.pedal_brake_frac] = brk
     w[LOG.spd_error_mps] = v_tgt - v
-    w[LOG.foot_on_brake] = 1.0 if s[S.foot] == FOOT_BRAKE else 0.0
-    w[LOG.spd_vehicle_mps] = v
     w[LOG.grade_frac] = at(P.cyc_grade, ic, fc)
     return at(P.cyc_sin, ic, fc), at(P.cyc_cos, ic, fc)
 
@@ -241,13 +236,10 @@ def phase_engine_control(P, x, s, w, dt, coarse):
         mdot, outside, s[S.h_fmn], s[S.h_fmt] = fuel_rate(
             eng.fm_spd_radps, eng.fm_trq_nm, eng.fm_fuel_kgps, eng.fm_tol_spd_radps, eng.fm_tol_trq_nm, w_e, t_e, t_mot, s[S.h_fmn], s[S.h_fmt]
         )
-    w[LOG.spd_engine_radps] = w_e
     w[LOG.trq_engine_nm] = t_e
     w[LOG.trq_command_nm] = t_cmd
     w[LOG.trq_full_load_nm] = t_full
-    w[LOG.pwr_engine_w] = t_e * w_e
     w[LOG.fuel_cut] = 1.0 if fuel_cut else 0.0
-    w[LOG.pwr_accessory_w] = t_aux * w_e
     w[LOG.fuel_rate_kgps] = mdot
     w[LOG.fuel_map_outside] = 1.0 if outside else 0.0
     return t_e, t_mot, tau, t_aux, governing
@@ -267,7 +259,6 @@ def phase_converter(P, x, s, w):
     w[LOG.speed_ratio] = sr
     w[LOG.trq_pump_nm] = t_p
     w[LOG.trq_turbine_nm] = t_t
-    w[LOG.spd_turbine_radps] = w_t
     w[LOG.lockup] = float(s[S.lockup])
     return t_p, t_t
 
@@ -758,8 +749,6 @@ def phase_accumulate(
     acc[A_TGEAR0 + gear] += dt
     x[X.time_in_gear] += dt
     x[X.dist] += v_mid * dt
-    w[LOG.dist_m] = x[X.dist]
-    w[LOG.fuel_kg] = acc[A.fuel_kg]
     w[LOG.acc_vehicle_mps2] = acc_v
     w[LOG.frc_tractive_n] = f_w
     w[LOG.trq_gearbox_out_nm] = t_go
@@ -888,13 +877,31 @@ def shift_ahead(P, x, s, w, horizon_s):
 
 
 @inlined
-def write_log_rows(log, row, w, width, to_log, m, every, t0, dt_fine, k):
-    """Write a log row for each log-grid point in this step's span (held values on a long step)."""
+def write_log_rows(log, row, x, s, acc, w, width, to_log, m, every, t, dt, t_aux, dt_fine, k):
+    """Write a log row for each log-grid point in this step's span (held values on a long step).
+
+    The quantities no later phase reads are filled in here, only when a row is due: the state at
+    the step's start (``x`` is committed after this), the distance and fuel after it.
+    """
+    if to_log >= m:
+        return row, to_log - m
+    w_e = x[X.spd_engine]
+    w[LOG.pedal_throttle_frac] = x[X.pedal_throttle]
+    w[LOG.pedal_brake_frac] = x[X.pedal_brake]
+    w[LOG.foot_on_brake] = 1.0 if s[S.foot] == FOOT_BRAKE else 0.0
+    w[LOG.spd_vehicle_mps] = x[X.spd_vehicle]
+    w[LOG.spd_engine_radps] = w_e
+    w[LOG.pwr_engine_w] = w[LOG.trq_engine_nm] * w_e
+    w[LOG.pwr_accessory_w] = t_aux * w_e
+    w[LOG.spd_turbine_radps] = x[X.spd_turbine]
+    w[LOG.dist_m] = x[X.dist]
+    w[LOG.fuel_kg] = acc[A.fuel_kg]
+    w[LOG.step_s] = dt
     while to_log < m:
         lr = log[row]
         for j in range(width):
             lr[j] = w[j]
-        lr[LOG.time_s] = t0 + (k + to_log) * dt_fine if m > 1 else w[LOG.time_s]
+        lr[LOG.time_s] = t + to_log * dt_fine
         row += 1
         to_log += every
     return row, to_log - m
@@ -928,7 +935,6 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
         k_filt = k_fine if m == 1 else (k_coarse if m == P.coarse_steps else dt / (ACC_FILTER_TAU_S + dt))
         steps += 1
         gear = s[S.gear]
-        w[LOG.step_s] = dt
         sin_th, cos_th = phase_driver(P, x, s, acc, w, t, dt)
         t_e, t_mot, tau, t_aux, governing = phase_engine_control(P, x, s, w, dt, coarse)
         phase_converter(P, x, s, w)
@@ -1001,7 +1007,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
             e_snap,
             w[LOG.fuel_map_outside] == 1.0,
         )
-        row, to_log = write_log_rows(log, row, w, width, to_log, m, every, P.t0_s, dt_fine, k)
+        row, to_log = write_log_rows(log, row, x, s, acc, w, width, to_log, m, every, t, dt, t_aux, dt_fine, k)
         if strict_fault == 1:
             s[S.fault_step] = k
             s[S.steps] += steps
