@@ -21,6 +21,7 @@ import hashlib
 import os
 import pickle
 import shutil
+import tempfile
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
@@ -59,17 +60,24 @@ def _prepared_folder() -> Path | None:
     """``cache_dir()``, created and cleared of damaged index files, once per process (None: unusable)."""
     global _folder
     if _folder is None:
-        target = cache_dir()
-        try:
-            target.mkdir(parents=True, exist_ok=True)
-            for index in _damaged(target):
-                # a corrupt index (a crash or a full disk while numba wrote it) would fail every later
-                # run: drop that function's cache files, numba compiles just that function afresh
-                for f in index.parent.glob(index.name[: -len(".nbi")] + ".*"):
-                    f.unlink(missing_ok=True)
-        except OSError:
-            return None  # numba falls back to its own locations
-        _folder = target
+        # an unusable $HDPT_CACHE_DIR falls back to a temporary folder keyed the same way: never to
+        # numba's own place beside the sources, which is not keyed on the inlined modules (stale code)
+        fallback = Path(tempfile.gettempdir()) / f"hdpt-cache-{os.getuid() if hasattr(os, 'getuid') else 0}" / cache_dir().name
+        for target in (cache_dir(), fallback):
+            try:
+                target.mkdir(parents=True, exist_ok=True)
+                probe = target / f".probe-{os.getpid()}"
+                probe.write_bytes(b"")
+                probe.unlink()
+                for index in _damaged(target):
+                    # a corrupt index (a crash or a full disk while numba wrote it) would fail every
+                    # later run: drop that function's cache files, numba compiles just it afresh
+                    for f in index.parent.glob(index.name[: -len(".nbi")] + ".*"):
+                        f.unlink(missing_ok=True)
+            except (OSError, ValueError):
+                continue
+            _folder = target
+            break
     return _folder
 
 
@@ -112,23 +120,37 @@ def install() -> bool:
 
 
 def _damaged(folder: Path) -> list[Path]:
-    """Numba index files below ``folder`` that do not start as numba expects (its version pickle,
-    then data). The data pickle itself is left to numba: reading it would import numba's types,
-    which commands that never compile (validate, schema) should not pay for."""
+    """Numba index files below ``folder`` that are not as numba writes them: its version pickle,
+    then a pickled (source stamp, overloads dict). Called when the first hdpt function is
+    decorated, so numba (whose types the overloads hold) is imported already."""
     bad = []
     for f in folder.rglob("*.nbi"):
         try:
             with f.open("rb") as fh:
                 version = pickle.load(fh)
-                if not isinstance(version, str) or not fh.read(1):
-                    bad.append(f)
+                data = pickle.loads(fh.read())
+            if not (isinstance(version, str) and isinstance(data, tuple) and len(data) == 2 and isinstance(data[1], dict)):
+                bad.append(f)
         except Exception:  # noqa: BLE001 — any failure means numba would fail on it too
             bad.append(f)
     return bad
 
 
-# what numba raises when a cache file it reads is damaged
-CACHE_ERRORS = (pickle.UnpicklingError, EOFError, UnicodeDecodeError)
+# what numba raises when a cache file it reads is damaged: anything out of its unpickling, so
+# any exception whose traceback passes through numba's caching module counts
+CACHE_ERRORS = (pickle.UnpicklingError, EOFError, UnicodeDecodeError, ValueError, TypeError, AttributeError, KeyError, IndexError)
+
+
+def from_damaged_cache(exc: BaseException) -> bool:
+    """Whether ``exc`` came out of numba's cache loading (a damaged cache file)."""
+    if isinstance(exc, (pickle.UnpicklingError, EOFError, UnicodeDecodeError)):
+        return True
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.replace("\\", "/").endswith("numba/core/caching.py"):
+            return True
+        tb = tb.tb_next
+    return False
 
 
 def call_rebuilding(fn, *args):
@@ -136,9 +158,9 @@ def call_rebuilding(fn, *args):
     and call again, so numba compiles afresh instead of failing on every later run."""
     try:
         return fn(*args)
-    except CACHE_ERRORS:
+    except CACHE_ERRORS as exc:
         folder = active_folder()
-        if folder is None:
+        if folder is None or not from_damaged_cache(exc):
             raise
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True, exist_ok=True)

@@ -92,7 +92,7 @@ class RunOutput:
 
 
 STEPPING = ("fixed", "adaptive")
-MAX_LONG_STEP_S = 0.2  # adaptive stepping's longest long step (README, Adaptive stepping)
+MAX_LONG_STEP_S = 0.1  # adaptive stepping's longest long step (README, Adaptive stepping)
 
 
 def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> str:
@@ -127,7 +127,11 @@ def run(
     the fuel map's grid a fault instead of a clamp that is reported in the summary. ``stepping`` is
     ``"fixed"`` (every step ``dt_s``) or ``"adaptive"`` (``dt_long_s`` while nothing fast happens)."""
     veh = inputs.vehicle
-    alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
+    try:
+        dt_s, log_rate_hz, dt_long_s = float(dt_s), float(log_rate_hz), float(dt_long_s)
+        alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"the step, log rate, long step and α must be numbers: {exc}") from None
     if not math.isfinite(dt_s) or dt_s <= 0 or dt_s > 0.1:
         raise UsageError(f"time step {s_to_ms(dt_s):g} ms is outside (0, 100] ms")
     if not math.isfinite(log_rate_hz) or log_rate_hz < 0 or 0 < log_rate_hz < 1e-3 or log_rate_hz > 1e6:
@@ -218,7 +222,7 @@ def check_long_step(dt_s: float, dt_long_s: float) -> None:
     if not math.isfinite(dt_long_s) or not dt_s <= dt_long_s <= MAX_LONG_STEP_S:
         raise UsageError(
             f"long step {s_to_ms(dt_long_s):g} ms must lie between the step ({s_to_ms(dt_s):g} ms) and {s_to_ms(MAX_LONG_STEP_S):g} ms "
-            "(beyond that the driver and the shift controller react too late: FTP-75 fuel rises 1.9 % at 300 ms)"
+            "(beyond that the driver and the shift controller react too late: at 200 ms HD-UDDS fuel rises 1.6 % and two shifts more)"
         )
     n = dt_long_s / dt_s
     if abs(n - round(n)) > 1e-6 * n:

@@ -69,10 +69,10 @@ class Main(click.Group):
             if log_path:
                 click.echo(f"the log up to the fault is in {log_path}", err=True)
             ctx.exit(exc.exit_code)
-        except _jit_cache.CACHE_ERRORS:
+        except _jit_cache.CACHE_ERRORS as exc:
             # numba's compiled-code cache is damaged: delete it and run the command once more, afresh
             folder = _jit_cache.active_folder()
-            if os.environ.get("HDPT_CACHE_REBUILT") or folder is None:
+            if os.environ.get("HDPT_CACHE_REBUILT") or folder is None or not _jit_cache.from_damaged_cache(exc):
                 raise
             import shutil
 
@@ -80,6 +80,15 @@ class Main(click.Group):
             click.echo(f"the compiled-code cache {folder} was damaged: deleted it, compiling afresh", err=True)
             os.environ["HDPT_CACHE_REBUILT"] = "1"
             os.execv(sys.executable, [sys.executable, "-m", "hdpt", *sys.argv[1:]])
+        except OSError as exc:  # standard output or error unwritable (a full disk, a closed pipe)
+            if exc.errno is None:
+                raise
+            try:
+                click.echo(f"error: cannot write the output: {exc.strerror or exc}", err=True)
+            except OSError:
+                pass
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (nothing more can reach the broken stream at exit)
+            ctx.exit(2)
         except KeyboardInterrupt:  # outside a simulation (loading, writing study files)
             click.echo("\ninterrupted: no partial output was left under a final name", err=True)
             ctx.exit(130)
@@ -109,7 +118,7 @@ def main() -> None:
     show_default=True,
     help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).",
 )
-@click.option("--dt-long-ms", type=float, default=None, help="Adaptive stepping's long step, ms (default 50; at most 200).")
+@click.option("--dt-long-ms", type=float, default=None, help="Adaptive stepping's long step, ms (default 50; at most 100).")
 def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api

@@ -46,7 +46,10 @@ def table_path(base_dir: Path, rel: str) -> Path:
     p = Path(rel)
     if p.is_absolute():
         raise ValueError(f"csv: {rel!r} is an absolute path; name a file in or below the folder of this file")
-    full = (base_dir / p).resolve()
+    try:
+        full = (base_dir / p).resolve()
+    except (OSError, RuntimeError):  # a symbolic-link loop (RuntimeError before Python 3.13)
+        raise ValueError(f"csv: {rel!r} is a loop of symbolic links") from None
     try:
         full.relative_to(base_dir.resolve())
     except ValueError:

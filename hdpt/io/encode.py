@@ -3,7 +3,7 @@
 Formatting 4 million floats in Python costs more than the whole simulation, so each row's
 messages are written here, in numba, straight into a byte buffer: the record header of the MCAP
 spec (opcode 0x05, length, channel id, sequence, log time, publish time) followed by the JSON
-text. Numbers are written with 7 significant digits, integers as integers.
+text. Numbers are written with 7 significant digits, integers as integers, times to the microsecond.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ _POW10_OFFSET = 310
 
 KIND_NUMBER = 0
 KIND_INTEGER = 1
+KIND_TIME = 2  # seconds with microsecond resolution: 7 significant digits would repeat times beyond 1000 s
 HEADER_BYTES = 31  # 1 opcode + 8 length + 2 channel + 4 sequence + 8 log time + 8 publish time
 
 
@@ -46,6 +47,30 @@ def _put_int(buf, pos, v):
         buf[pos + i] = 48 + v % 10
         v //= 10
     return pos + n
+
+
+@inlined
+def put_time(buf, pos, x):
+    """Write seconds as a JSON number to the microsecond (trailing zeros dropped)."""
+    us = np.int64(np.round(x * 1e6))
+    if us < 0:
+        buf[pos] = 45
+        pos += 1
+        us = -us
+    pos = _put_int(buf, pos, us // 1_000_000)
+    frac = us % 1_000_000
+    if frac == 0:
+        return pos
+    nd = 6
+    while frac % 10 == 0:
+        frac //= 10
+        nd -= 1
+    buf[pos] = 46  # '.'
+    pos += 1
+    for i in range(nd - 1, -1, -1):
+        buf[pos + i] = 48 + frac % 10
+        frac //= 10
+    return pos + nd
 
 
 @inlined
@@ -151,6 +176,8 @@ def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kin
                     v = 0.0
                 if kinds[j] == KIND_INTEGER:
                     pos = _put_int(buf, pos, np.int64(np.round(v)))
+                elif kinds[j] == KIND_TIME:
+                    pos = put_time(buf, pos, v)
                 else:
                     pos = put_number(buf, pos, v)
             li = ch_first[k + 1] + k

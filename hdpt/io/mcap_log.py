@@ -19,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 
 from hdpt import __version__
 from hdpt._jit_cache import call_rebuilding
-from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, encode_rows
+from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
 
 
@@ -146,7 +146,7 @@ def _layout(clutches: tuple[str, ...]):
     for topic in CHANNELS:
         pieces = ['{"t_s":']
         cols.append(LOG.time_s)
-        kinds.append(KIND_NUMBER)
+        kinds.append(KIND_TIME)
         for name, col, typ, _ in CHANNELS[topic]:
             pieces.append(f',"{name}":')
             cols.append(col)

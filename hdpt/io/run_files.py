@@ -68,6 +68,9 @@ class RunFiles:
         """Finish the log, write the summary, and rename both into place (log first)."""
         tmp_summary = atomic.temp_path(self.summary_path) if self.summary_path is not None else None
         try:
+            for final in (self.summary_path, self.mcap_path):
+                if final is not None:
+                    atomic.check_target(final)  # both still usable (checked again: a run takes a while)
             if self.log is not None:
                 self.log.finish(log_metadata)
                 self._close()

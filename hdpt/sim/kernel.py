@@ -193,7 +193,7 @@ def phase_driver(P, x, s, acc, w, t, dt):
     x[X.pedal_brake] = brk
     if s[S.foot] != foot_before:
         acc[A.handovers] += 1.0
-        x[X.fine_until] = t + FINE_HOLD_S
+        x[X.fine_until] = max(x[X.fine_until], t + FINE_HOLD_S)
     brake_on = 1 if brk > 0.0 else 0
     if brake_on != s[S.brake_on]:
         acc[A.brake_toggles] += 1.0
@@ -444,7 +444,7 @@ def drive_locked(P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_
         s[S.phase] = PHASE_APPLY  # the gear breaks loose: slip until it holds again
         s[S.target] = gear
         x[X.time_shift_start] = t
-        x[X.fine_until] = t + FINE_HOLD_S
+        x[X.fine_until] = max(x[X.fine_until], t + FINE_HOLD_S)
         if locked_up:
             s[S.lockup] = 0
             _event(ev, s, t, EV_LOCKUP_OFF, gear + 1, 0.0)
@@ -609,11 +609,11 @@ def phase_lockup(P, x, s, ev, t, sr, v_new, w_t_new, w_e_new):
             w_t_new = g_l * v_lock
             w_e_new = w_t_new
             s[S.lockup] = 1
-            x[X.fine_until] = t + FINE_HOLD_S
+            x[X.fine_until] = max(x[X.fine_until], t + FINE_HOLD_S)
             _event(ev, s, t, EV_LOCKUP_ON, gl + 1, 0.0)
         elif s[S.lockup] == 1 and w_e_new < tc.lockup_min_spd_radps:
             s[S.lockup] = 0
-            x[X.fine_until] = t + FINE_HOLD_S
+            x[X.fine_until] = max(x[X.fine_until], t + FINE_HOLD_S)
             _event(ev, s, t, EV_LOCKUP_OFF, gl + 1, 0.0)
     return v_new, w_t_new, w_e_new, e_snap
 

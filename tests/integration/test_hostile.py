@@ -2,6 +2,7 @@
 
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -147,7 +148,7 @@ def test_bad_vehicle_values(tmp_path, change, msg):
     [
         (["run", HD16T, "--dt-ms", "nan", "--no-log"], "outside (0, 100] ms"),
         (["run", HD16T, "--dt-ms", "1e-300", "--no-log"], "exceed the limit of 5e+08 steps"),
-        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "300", "--no-log"], "and 200 ms"),
+        (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "300", "--no-log"], "and 100 ms"),
         (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "33.3", "--no-log"], "not a whole number of 1 ms steps"),
         (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "0.5", "--no-log"], "between the step"),
         (["run", HD16T, "--stepping", "adaptive", "--dt-long-ms", "inf", "--no-log"], "between the step"),
@@ -251,7 +252,15 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     assert not any(out.iterdir())  # the partial log was removed
 
 
-def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
+@pytest.mark.parametrize(
+    "damage",
+    [
+        b"\xff\xfe damaged",  # as after a crash while numba wrote it
+        pickle.dumps("0.68.1") + pickle.dumps([1, 2, 3]),  # a sound header, a wrong payload
+    ],
+    ids=["junk", "wrong-payload"],
+)
+def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path, damage):
     import shutil
 
     from hdpt import _jit_cache
@@ -267,7 +276,7 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
     damaged = [f for f in copy.rglob("*.nbi") if "torques" in f.name or "accessory_torque" in f.name]
     assert damaged, sorted(f.name for f in copy.rglob("*.nbi"))  # else nothing below is tested
     for f in damaged:
-        f.write_bytes(b"\xff\xfe damaged")  # as after a crash while numba wrote it
+        f.write_bytes(damage)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"HDPT_CACHE_DIR": str(tmp_path)}
     p = subprocess.run(
         [sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "nycc", "--no-log", "--out", str(tmp_path / "o")],
@@ -279,7 +288,7 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path):
     assert p.returncode == 0, p.stderr.decode()[-2000:]
     assert b"Traceback" not in p.stderr
     for f in damaged:  # rebuilt: numba wrote a good index again
-        assert not f.exists() or f.read_bytes()[:2] != b"\xff\xfe"
+        assert not f.exists() or f.read_bytes() != damage
 
 
 @pytest.mark.slow
@@ -329,7 +338,7 @@ def test_output_folder_replaced_by_a_file_mid_run_is_a_clean_output_error(tmp_pa
             shutil.rmtree(out)
             out.write_text("not a folder")
 
-    with pytest.raises(OutputError, match="cannot write"):
+    with pytest.raises(OutputError, match="cannot (write|use)"):
         run(load_inputs(HD16T, cycle="nycc"), out_dir=out, progress=sabotage)
     assert out.read_text() == "not a folder"
 
@@ -472,3 +481,35 @@ def test_the_schedule_cache_sees_a_changed_csv_table(tmp_path, monkeypatch):
     table.write_text(table.read_text().replace(",655.108", ",700.0"))  # the YAML is unchanged, the table is not
     derived_schedule(v, 65.0, s)
     assert len(list(cache_dir().glob("*.yaml"))) == n_before + 1  # a new cache entry, not the stale one
+
+
+def test_a_csv_that_is_a_symlink_loop_is_a_clean_error(tmp_path):
+    (tmp_path / "c.csv").symlink_to("c.csv")
+    cyc = tmp_path / "cyc.yaml"
+    cyc.write_text("schema_version: 1\nname: loop\ncsv: c.csv\n")
+    r = invoke("validate", "--kind", "cycle", cyc)
+    assert r.exit_code == 2 and "Traceback" not in r.output and "loop of symbolic links" in r.output, r.output
+    r = invoke("run", HD16T, "--cycle", cyc, "--no-log", "--out", tmp_path / "o")
+    _clean(r)
+    assert "loop of symbolic links" in r.stderr
+
+
+def test_an_unwritable_standard_output_is_a_clean_error(tmp_path):
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-m", "hdpt", "schema", "vehicle"], cwd=ROOT, stdout=full, stderr=subprocess.PIPE, timeout=120)
+    assert p.returncode == 2 and b"Traceback" not in p.stderr and b"cannot write the output" in p.stderr, p.stderr.decode()
+
+
+def test_an_unusable_cache_folder_falls_back_to_a_keyed_temporary_one(tmp_path, monkeypatch):
+    """Never numba's own place beside the sources: it is not keyed on the inlined modules."""
+    from hdpt import _jit_cache
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setattr(_jit_cache, "_folder", None)
+    monkeypatch.setenv("HDPT_CACHE_DIR", str(blocker))
+    monkeypatch.setattr(_jit_cache.tempfile, "gettempdir", lambda: str(tmp_path / "tmp"))
+    got = _jit_cache._prepared_folder()
+    assert got is not None and got.name == f"numba-{_jit_cache.source_hash()}" and str(got).startswith(str(tmp_path / "tmp"))

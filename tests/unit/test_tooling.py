@@ -267,3 +267,16 @@ def test_hdpt_functions_cache_in_hdpts_own_folder_and_no_environment_is_set():
     foreign.__module__ = "somebody_else"
     f = njit(cache=True)(foreign)
     assert not str(f._cache._cache_path).startswith(str(folder))  # another library's function: numba's own place
+
+
+@pytest.mark.parametrize(
+    ("t", "text"),
+    [(0.0, b"0"), (150000.12, b"150000.12"), (1000.0005, b"1000.0005"), (83041.98, b"83041.98"), (0.02, b"0.02"), (-1.5, b"-1.5")],
+)
+def test_log_times_are_written_to_the_microsecond(t, text):
+    """7 significant digits would repeat log times beyond 1000 s at 50 Hz: the time column keeps µs."""
+    from hdpt.io.encode import put_time
+
+    buf = np.zeros(64, np.uint8)
+    n = put_time(buf, 0, t)
+    assert bytes(buf[:n]) == text
