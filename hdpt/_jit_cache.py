@@ -120,17 +120,17 @@ def install() -> bool:
 
 
 def _damaged(folder: Path) -> list[Path]:
-    """Numba index files below ``folder`` that are not as numba writes them: its version pickle,
-    then a pickled (source stamp, overloads dict). Called when the first hdpt function is
-    decorated, so numba (whose types the overloads hold) is imported already."""
+    """Numba index files below ``folder`` that do not start as numba expects (its version pickle,
+    then data). The data pickle itself is left to numba: it holds the types of the signatures,
+    whose unpickling imports the modules that define them (hdpt's own, mid-import here). A damaged
+    payload is caught when numba reads it (``call_rebuilding``, and the CLI's retry)."""
     bad = []
     for f in folder.rglob("*.nbi"):
         try:
             with f.open("rb") as fh:
                 version = pickle.load(fh)
-                data = pickle.loads(fh.read())
-            if not (isinstance(version, str) and isinstance(data, tuple) and len(data) == 2 and isinstance(data[1], dict)):
-                bad.append(f)
+                if not isinstance(version, str) or not fh.read(1):
+                    bad.append(f)
         except Exception:  # noqa: BLE001 — any failure means numba would fail on it too
             bad.append(f)
     return bad

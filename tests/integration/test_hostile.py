@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numba
 import pytest
 import yaml
 from click.testing import CliRunner
@@ -256,7 +257,8 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     "damage",
     [
         b"\xff\xfe damaged",  # as after a crash while numba wrote it
-        pickle.dumps("0.68.1") + pickle.dumps([1, 2, 3]),  # a sound header, a wrong payload
+        # a sound header, a wrong payload: found when numba reads it, the whole folder is rebuilt
+        pytest.param(pickle.dumps(numba.__version__) + pickle.dumps([1, 2, 3]), marks=pytest.mark.slow),
     ],
     ids=["junk", "wrong-payload"],
 )
