@@ -1,10 +1,12 @@
 """Kernel-only benchmark, fixed and adaptive stepping: median of N after a warm-up. One JSON line per mode and cycle.
 
     python bench/bench_kernel.py [--vehicle vehicles/hd16t.yaml] [--cycles ftp75,udds] [--repeat 7] [--modes fixed,adaptive]
+                                 [--fastsim-python /path/to/venv-with-fastsim/bin/python]
 
 Each line gives the kernel's wall time (median and min), ns per fine step, kernel steps taken,
 simulated seconds per wall second, and the run's fuel, shift count and tracking; adaptive lines
-also give their fuel difference from the fixed step in the same session.
+also give their fuel difference from the fixed step in the same session. With ``--fastsim-python``
+the FASTSim 3.1 lines of ``bench/bench_fastsim.py`` follow, measured in the same run.
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ def main() -> None:
     ap.add_argument("--modes", default="fixed,adaptive")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--log-rate-hz", type=float, default=0.0, help="0 = no log rows (kernel alone)")
+    ap.add_argument("--fastsim-python", help="a Python with fastsim installed (bench/requirements-fastsim.txt): its lines follow, same session")
     a = ap.parse_args()
     vehicle, schedule = load_vehicle(a.vehicle), load_schedule(a.schedule)
     for name in a.cycles.split(","):
@@ -86,6 +89,15 @@ def main() -> None:
                 r["fuel_vs_fixed_pct"] = round((r["fuel_kg"] / fixed["fuel_kg"] - 1) * 100, 4)
                 r["speedup_vs_fixed"] = round(fixed["median_s"] / r["median_s"], 2)
             print(json.dumps(r), flush=True)
+    if a.fastsim_python:
+        import subprocess
+        import sys
+
+        cycles = [name if name == "udds" else str(ROOT / "cycles" / f"{name}.yaml") for name in a.cycles.split(",")]
+        p = subprocess.run([a.fastsim_python, str(ROOT / "bench" / "bench_fastsim.py"), "--cycles", *cycles], capture_output=True, text=True)
+        sys.stdout.write(p.stdout)
+        if p.returncode != 0:
+            sys.stderr.write(p.stderr)
 
 
 if __name__ == "__main__":
