@@ -15,6 +15,7 @@ import os
 import re
 import signal
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FuturesTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from functools import lru_cache
@@ -180,6 +181,7 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
     """``[fn(x) for x in items]`` in ``jobs`` forked processes, in order, with progress."""
     jobs = max(1, min(jobs, len(items)))
     out: list = []
+    finished = [0]  # runs complete when a parallel stage stops early (not only those collected in order)
     try:
         if jobs == 1:
             for k, it in enumerate(items):
@@ -189,13 +191,22 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
                     progress(k + 1, len(items))
             return out
         ex = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("fork"))
+        futures = []
         try:
-            for k, res in enumerate(ex.map(fn, items)):
-                stop.check()
+            futures = [ex.submit(fn, it) for it in items]
+            for k, fut in enumerate(futures):
+                while True:  # wait for the next result in order, but honour a stop request at once
+                    stop.check()
+                    try:
+                        res = fut.result(timeout=0.2)
+                        break
+                    except FuturesTimeout:
+                        continue
                 out.append(res)
                 if progress:
                     progress(k + 1, len(items))
         except BaseException:
+            finished[0] = sum(1 for f in futures if f.done() and not f.cancelled() and f.exception() is None)
             # stopping early: ask the workers to stop too (each ends its run at the next segment,
             # removing its temporary files), instead of waiting for their tasks to finish
             for proc in active_children():
@@ -213,12 +224,12 @@ def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> li
         ) from None
     except Interrupted:
         raise Interrupted(
-            f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
+            f"interrupted: {max(len(out), finished[0])} of {len(items)} simulations of this stage had finished; "
             "no study file was written (logs of finished runs, if asked for, are complete)"
         ) from None
     except KeyboardInterrupt:
         raise Interrupted(
-            f"interrupted: {len(out)} of {len(items)} simulations of this stage had finished; "
+            f"interrupted: {max(len(out), finished[0])} of {len(items)} simulations of this stage had finished; "
             "no study file was written (logs of finished runs, if asked for, are complete)"
         ) from None
 

@@ -515,3 +515,20 @@ def test_an_unusable_cache_folder_falls_back_to_a_keyed_temporary_one(tmp_path, 
     monkeypatch.setattr(_jit_cache.tempfile, "gettempdir", lambda: str(tmp_path / "tmp"))
     got = _jit_cache._prepared_folder()
     assert got is not None and got.name == f"numba-{_jit_cache.source_hash()}" and str(got).startswith(str(tmp_path / "tmp"))
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_parallel_study_promptly_even_behind_a_long_run(tmp_path):
+    """The first task in order is the 23-hour cycle: the study must not wait for it to honour SIGTERM."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hdpt", "compare-schedules", str(HD16T), "--cycles", "long_haul_truck,us06",
+         "--candidate", "alpha=65,schedule=baseline_engine_speed", "--jobs", "2", "--out", str(tmp_path / "o")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )  # fmt: skip
+    time.sleep(6.0)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and b"Traceback" not in err, err.decode()[-2000:]
+    assert time.monotonic() - t0 < 10.0  # a worker's run stops at its next kernel segment
+    assert not (tmp_path / "o" / "compare.json").exists()
