@@ -19,8 +19,6 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import Any
 
-from hdpt._jit import inlined
-
 
 class Slots(IntEnum):
     """An IntEnum whose members number themselves 0, 1, 2 … in declaration order and carry metadata.
@@ -69,9 +67,9 @@ class LogSlots(IntEnum):
         self.also = tuple(opts.get("also", ()))
 
 
-@inlined
-def block(base, per, i, field):
-    """Slot of ``field`` in the ``i``-th block of ``per`` slots starting at ``base``."""
+def block(base: int, per: int, i: int, field: int) -> int:
+    """Slot of ``field`` in the ``i``-th block of ``per`` slots starting at ``base`` (Python side;
+    the kernel writes the same sum inline)."""
     return base + per * i + field
 
 

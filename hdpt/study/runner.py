@@ -283,6 +283,11 @@ def _run_task(args):
     return {k: out.summary[k] for k in SUMMARY_KEYS} | out.summary["drivability"] | {"schedule": sched.name}
 
 
+def _log_name(stem: str, stepping: str) -> str:
+    """A study run's log name: the stepping is part of it, as in ``api.output_stem``."""
+    return stem if stepping == "fixed" else f"{stem}-{stepping}"
+
+
 def _derive_task(args):
     vehicle_path, alpha, settings = args
     derived_schedule(Path(vehicle_path), alpha, settings)
@@ -317,7 +322,7 @@ def sweep(
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in alphas], jobs, tick)
     done[0] = len(alphas)
     tasks = [
-        (str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None, f"{veh.name}-{n}-a{a:g}_derived", stepping)
+        (str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None, _log_name(f"{veh.name}-{n}-a{a:g}_derived", stepping), stepping)
         for a in alphas
         for c, n in zip(cycles, cyc_names)
     ]
@@ -377,7 +382,16 @@ def compare(
     derived_alphas = sorted({c.alpha_deg for c in configs if c.schedule == "derived"})
     pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in derived_alphas], jobs)
     tasks = [
-        (str(vehicle_path), str(c), cfg.alpha_deg, cfg.schedule, settings, str(log_dir) if log_dir else None, f"{veh.name}-{n}-{cfg.name}", stepping)
+        (
+            str(vehicle_path),
+            str(c),
+            cfg.alpha_deg,
+            cfg.schedule,
+            settings,
+            str(log_dir) if log_dir else None,
+            _log_name(f"{veh.name}-{n}-{cfg.name}", stepping),
+            stepping,
+        )
         for cfg in configs
         for c, n in zip(cycles, cyc_names)
     ]

@@ -46,3 +46,18 @@ def test_adaptive_stepping_takes_fine_steps_through_every_shift():
     in_shift = log[:, LOG.shift_phase] != 0
     assert in_shift.any() and np.all(step[in_shift] == pytest.approx(1e-3))
     assert np.mean(step > 2e-3) > 0.8  # and most of the cycle on long steps
+
+
+def test_study_logs_carry_the_stepping_in_their_names(tmp_path):
+    """Fixed and adaptive studies written into one folder must not overwrite each other's logs."""
+    from click.testing import CliRunner
+
+    from hdpt.cli import main
+
+    args = ["compare-schedules", str(HD16T), "--cycles", "nycc", "--candidate", "alpha=65,schedule=baseline_engine_speed", "--log"]
+    for stepping in ("fixed", "adaptive"):
+        r = CliRunner().invoke(main, [*args, "--stepping", stepping, "--out", str(tmp_path)])
+        assert r.exit_code == 0, r.output
+    names = sorted(p.name for p in (tmp_path / "logs").glob("*.summary.json"))
+    assert names == ["hd16t-nycc-a40_baseline_engine_speed-adaptive.summary.json", "hd16t-nycc-a40_baseline_engine_speed.summary.json",
+                     "hd16t-nycc-a65_baseline_engine_speed-adaptive.summary.json", "hd16t-nycc-a65_baseline_engine_speed.summary.json"]  # fmt: skip

@@ -65,29 +65,25 @@ def _close(a, b, path=""):
         assert math.isclose(a, b, rel_tol=0, abs_tol=tol), f"{path}: {a!r} != golden {b!r}"
 
 
-# the runs with the vehicle's own schedule are shared with the energy audit (tests/integration/test_physics.py)
-@pytest.mark.parametrize("vehicle, cycle, schedule", [shipped_case(*case) for case in CASES])
-def test_golden_summary(vehicle, cycle, schedule):
-    out = shipped_run(vehicle, cycle, schedule)
-    got = _select(out.summary)
-    path = GOLDEN / f"{vehicle.stem}-{cycle.stem}-{schedule.stem}.json"
+def _check_golden(got: dict, path: Path) -> None:
     if UPDATE:
         path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
         return
     assert path.exists(), f"no golden file {path.name}: run with HDPT_UPDATE_GOLDEN=1 and add a CHANGELOG entry"
     _close(got, json.loads(path.read_text()))
+
+
+# the runs with the vehicle's own schedule are shared with the energy audit (tests/integration/test_physics.py)
+@pytest.mark.parametrize("vehicle, cycle, schedule", [shipped_case(*case) for case in CASES])
+def test_golden_summary(vehicle, cycle, schedule):
+    out = shipped_run(vehicle, cycle, schedule)
+    _check_golden(_select(out.summary), GOLDEN / f"{vehicle.stem}-{cycle.stem}-{schedule.stem}.json")
 
 
 @pytest.mark.parametrize("vehicle, cycle", [shipped_case(*case) for case in ADAPTIVE_CASES])
 def test_golden_summary_adaptive(vehicle, cycle):
     out = shipped_run(vehicle, cycle, stepping="adaptive")
-    got = _select(out.summary) | {"stepping": out.summary["stepping"]}
-    path = GOLDEN / f"{vehicle.stem}-{cycle.stem}-adaptive.json"
-    if UPDATE:
-        path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
-        return
-    assert path.exists(), f"no golden file {path.name}: run with HDPT_UPDATE_GOLDEN=1 and add a CHANGELOG entry"
-    _close(got, json.loads(path.read_text()))
+    _check_golden(_select(out.summary) | {"stepping": out.summary["stepping"]}, GOLDEN / f"{vehicle.stem}-{cycle.stem}-adaptive.json")
 
 
 def test_no_stale_golden_files():
