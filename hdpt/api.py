@@ -38,10 +38,11 @@ class RunInputs:
     vehicle_path: Path
     cycle_path: Path
     schedule_path: Path
+    vehicle_sha256: str | None = None  # the vehicle file's hash where the file is not at hand (a batch worker); None: read it
 
 
 def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: str | Path | None = None) -> RunInputs:
-    vpath = Path(vehicle)
+    vpath = resolve_file(vehicle, "vehicle")  # a path, or a stem: hd16t (the project's vehicles/ or shipped)
     veh = load_vehicle(vpath)
     for kind, ref in (("cycle", cycle), ("schedule", schedule)):
         if ref is not None and not str(ref).strip():
@@ -239,7 +240,7 @@ def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: flo
         "hdpt_version": __version__,
         "vehicle": inputs.vehicle.name,
         "vehicle_file": str(inputs.vehicle_path),
-        "vehicle_sha256": file_sha256(inputs.vehicle_path),
+        "vehicle_sha256": inputs.vehicle_sha256 or file_sha256(inputs.vehicle_path),
         "cycle": inputs.cycle.name,
         "cycle_file": str(inputs.cycle_path),
         "schedule": inputs.schedule.name,

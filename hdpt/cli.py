@@ -344,7 +344,8 @@ def _study_options(f):
 
 
 def _jobs_log(f):
-    f = click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations (default: all cores).")(f)
+    f = click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations on this machine (default: all cores).")(f)
+    f = click.option("--scheduler", help="Run on a Dask cluster instead: tcp://host:8786 (a running scheduler) or local:N (N local workers).")(f)
     f = click.option("--log", "write_logs", is_flag=True, help="Also write each run's MCAP log into --out/logs.")(f)
     f = click.option(
         "--stepping",
@@ -367,12 +368,12 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
     from pathlib import Path
 
     from hdpt.api import file_sha256
-    from hdpt.config import load_vehicle
+    from hdpt.config import load_vehicle, resolve_file
     from hdpt.io import plots
     from hdpt.study.derive import derive
     from hdpt.study.runner import parse_alphas, write_schedule
 
-    vpath = Path(vehicle)
+    vpath = resolve_file(vehicle, "vehicle")
     veh = load_vehicle(vpath)
     alpha = parse_alphas(alpha_text)[0] if alpha_text else veh.engine_controller.alpha_deg
     s = _settings(method, accelerations, hysteresis_mph, min_upshift_mph)
@@ -422,14 +423,16 @@ def _print_table(headers, rows):
 @click.option("--out", "out_dir", default="studies/sweep", show_default=True, help="Output folder.")
 @_study_options
 @_jobs_log
-def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs, stepping):
+def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, scheduler, write_logs, stepping):
     """For each α derive its schedule and drive each cycle (the paper's Figure 17)."""
     from pathlib import Path
 
+    from hdpt.config import resolve_file
     from hdpt.io import atomic, plots
     from hdpt.study import runner
+    from hdpt.study.engine import make_engine
 
-    vpath = Path(vehicle)
+    vpath = resolve_file(vehicle, "vehicle")
     runner.load_vehicle(vpath)
     alphas = runner.parse_alphas(alpha_text)
     cycles = runner.resolve_cycles(cycles_text, vpath)
@@ -437,12 +440,12 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
     out = Path(out_dir)
     atomic.check_writable(out)
     bar = Progress("sweep-alpha", delay_s=0.5, unit="tasks")
+    engine = make_engine(scheduler, jobs or runner.default_jobs())
     try:
-        res = runner.sweep(
-            vpath, cycles, alphas, s, jobs=jobs or runner.default_jobs(), log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping
-        )
+        res = runner.sweep(vpath, cycles, alphas, s, engine=engine, log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
     finally:
         bar.close()
+        engine.close()
     atomic.write_json(out / "sweep.json", res)
     atomic.write_csv(
         out / "sweep.csv",
@@ -491,15 +494,17 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
 @_study_options
 @_jobs_log
 def compare_schedules(
-    vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, write_logs, stepping
+    vehicle, cycles_text, baseline_text, candidate_texts, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, scheduler, write_logs, stepping
 ):
     """Compare configurations (α × schedule) against a baseline (the paper's Table 3)."""
     from pathlib import Path
 
+    from hdpt.config import resolve_file
     from hdpt.io import atomic, plots
     from hdpt.study import runner
+    from hdpt.study.engine import make_engine
 
-    vpath = Path(vehicle)
+    vpath = resolve_file(vehicle, "vehicle")
     veh = runner.load_vehicle(vpath)
     cycles = runner.resolve_cycles(cycles_text, vpath)
     base = runner.parse_config(baseline_text, veh, vpath)
@@ -512,12 +517,12 @@ def compare_schedules(
     out = Path(out_dir)
     atomic.check_writable(out)
     bar = Progress("compare-schedules", delay_s=0.5, unit="runs")
+    engine = make_engine(scheduler, jobs or runner.default_jobs())
     try:
-        res = runner.compare(
-            vpath, cycles, base, cands, s, jobs=jobs or runner.default_jobs(), log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping
-        )
+        res = runner.compare(vpath, cycles, base, cands, s, engine=engine, log_dir=out / "logs" if write_logs else None, progress=bar, stepping=stepping)
     finally:
         bar.close()
+        engine.close()
     atomic.write_json(out / "compare.json", res)
     atomic.write_csv(out / "compare.csv", res["rows"])
     png = plots.compare_figure(res, out / "compare.png")
@@ -559,6 +564,61 @@ def compare_schedules(
 
 
 @main.command()
+@click.argument("job_file", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", help="Output folder (default: runs/<the job's name>).")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations on this machine (default: all cores).")
+@click.option("--scheduler", help="Run on a Dask cluster: tcp://host:8786 (a running scheduler) or local:N (a LocalCluster of N workers here).")
+@click.option("--no-resume", is_flag=True, help="Recompute every run, even those an earlier call finished with the same inputs.")
+@click.option("--json", "as_json", is_flag=True, help="Print batch.json's figures as JSON on stdout.")
+def batch(job_file, out_dir, jobs, scheduler, no_resume, as_json):
+    """Run every run of JOB_FILE (a matrix and/or a list); one row per run in runs.parquet and runs.csv."""
+    from pathlib import Path
+
+    from hdpt.study import batch as B
+    from hdpt.study.engine import make_engine
+    from hdpt.study.runner import default_jobs
+
+    job = B.load_job(job_file)
+    out = Path(out_dir) if out_dir else Path("runs") / job.name
+    n = len(B.plan(job, job_file))
+    engine = make_engine(scheduler, jobs or default_jobs())
+    click.echo(f"{job.name}: {n} runs on {engine.name}", err=True)
+    bar = Progress(f"batch {job.name}", delay_s=0.5, unit="tasks")
+    try:
+        res = B.run_batch(job, job_file, out, engine=engine, progress=bar, resume=not no_resume, say=lambda t: click.echo(t, err=True))
+    finally:
+        bar.close()
+        engine.close()
+    ok = sum(1 for r in res.rows if r["status"] == "ok")
+    if as_json:
+        click.echo(
+            json.dumps({"runs": len(res.rows), "ok": ok, "computed": res.computed, "reused": res.reused, "failed": len(res.failures), "wall_s": res.wall_s})
+        )
+    else:
+        _print_table(
+            ["run", "status", "fuel kg", "L/100km", "shifts", "trace viol. s"],
+            [
+                [
+                    r["run"],
+                    r["status"],
+                    _fmt(r.get("fuel_kg"), "{:.3f}"),
+                    _fmt(r.get("fuel_l_per_100km"), "{:.1f}"),
+                    _fmt(r.get("shift_count"), "{}"),
+                    _fmt(r.get("trace_violation_s"), "{:.1f}"),
+                ]
+                for r in res.rows
+            ],
+        )
+        click.echo(f"{ok} of {len(res.rows)} runs ok ({res.computed} computed, {res.reused} reused) in {res.wall_s:.1f} s")
+    for p in (*res.table_paths, out / "batch.json"):
+        click.echo(f"wrote {p}", err=as_json)
+    if res.failures:
+        for f in res.failures:
+            click.echo(f"failed: {f['run']}: {f['kind']}: {f['message']} (tried {f['attempts']}×)", err=True)
+        sys.exit(3)
+
+
+@main.command()
 @click.argument("log", type=click.Path(exists=True, dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to the log).")
 def plot(log, out_dir):
@@ -584,8 +644,21 @@ def plot(log, out_dir):
 
 
 @main.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+@click.option("--from", "template", default="hd16t", show_default=True, help="Vehicle to start from: a shipped stem (hd16t, citybus) or a file.")
+def init(folder, template):
+    """A new project FOLDER: the vehicle (renamed to the folder's name), its schedule, cycle and the schemas."""
+    from hdpt.project import init_project
+
+    p = init_project(folder, template=template)
+    for f in p.files:
+        click.echo(f"wrote {f}")
+    click.echo(f"next: cd {p.folder} && hdpt run {p.vehicle.relative_to(p.folder)}")
+
+
+@main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--kind", type=click.Choice(["vehicle", "cycle", "schedule"]), help="File kind (default: detected from the keys).")
+@click.option("--kind", type=click.Choice(["vehicle", "cycle", "schedule", "jobs"]), help="File kind (default: detected from the keys).")
 def validate(files, kind):
     """Check vehicle, cycle and schedule files without simulating; list every problem."""
     from hdpt.config.validate import validate_file
@@ -605,7 +678,7 @@ def validate(files, kind):
 
 
 @main.command()
-@click.argument("kind", type=click.Choice(["vehicle", "cycle", "schedule"]))
+@click.argument("kind", type=click.Choice(["vehicle", "cycle", "schedule", "jobs"]))
 def schema(kind):
     """Print the JSON Schema of a file kind (the files in schemas/ are these)."""
     from hdpt.config.validate import json_schema_text

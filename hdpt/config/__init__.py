@@ -11,6 +11,7 @@ from pydantic_core import ErrorDetails
 
 from hdpt.config.cycle import Cycle
 from hdpt.config.files import resolve_file
+from hdpt.config.jobs import JobFile
 from hdpt.config.schedule import Schedule
 from hdpt.config.vehicle import Vehicle
 from hdpt.config.yaml_io import LoadedYaml, load_yaml
@@ -18,7 +19,7 @@ from hdpt.errors import ConfigError
 
 __all__ = ["Cycle", "Schedule", "Vehicle", "resolve_file", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "KINDS"]
 
-KINDS: dict[str, type[BaseModel]] = {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule}
+KINDS: dict[str, type[BaseModel]] = {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule, "jobs": JobFile}
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -1,21 +1,39 @@
-"""Finding configuration files: a path, or the stem of a file shipped beside the vehicle's folder."""
+"""Finding configuration files: a path, or the stem of a file in the user's project or shipped with hdpt.
+
+The shipped vehicles, cycles, schedules and schemas are package data (``hdpt/data/``, read through
+importlib.resources), so ``hdpt run hd16t --cycle ftp75`` works from any folder after ``pip install``.
+"""
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 from hdpt.errors import UsageError
 
+FOLDERS = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles", "schema": "schemas"}
 
-def resolve_file(ref: str | Path, kind: str, near: Path) -> Path:
-    """A path, or the stem of a shipped file: ``us06`` -> ``<project>/cycles/us06.yaml``."""
+
+def shipped_dir(kind: str) -> Path:
+    """The folder of the shipped files of one kind (``vehicles``, ``cycles``, ``schedules``, ``schemas``)."""
+    return Path(str(resources.files("hdpt") / "data" / FOLDERS[kind]))
+
+
+def shipped_stems(kind: str) -> list[str]:
+    return sorted(p.stem for p in shipped_dir(kind).glob("*.yaml"))
+
+
+def resolve_file(ref: str | Path, kind: str, near: Path | None = None) -> Path:
+    """A path, or a stem: ``us06`` -> ``cycles/us06.yaml`` of the project ``near`` lives in (the
+    folder above ``near``'s), of the current folder, or shipped with hdpt, the first that exists."""
     p = Path(ref)
     if p.suffix in (".yaml", ".yml") or len(p.parts) > 1:
         return p
-    folder = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles"}[kind]
-    candidates = [near.parent.parent / folder / f"{ref}.yaml", Path.cwd() / folder / f"{ref}.yaml"]
+    folder = FOLDERS[kind]
+    projects = ([near.parent.parent] if near is not None else []) + [Path.cwd()]
+    candidates = [d / folder / f"{ref}.yaml" for d in projects] + [shipped_dir(kind) / f"{ref}.yaml"]
     for c in candidates:
-        if c.exists():
+        if c.is_file():
             return c
     known = sorted({q.stem for c in candidates if c.parent.is_dir() for q in c.parent.glob("*.yaml")})
-    raise UsageError(f"unknown {kind} {ref!r}: not a path and no {folder}/{ref}.yaml" + (f" (shipped: {', '.join(known)})" if known else ""))
+    raise UsageError(f"unknown {kind} {ref!r}: not a path and no {folder}/{ref}.yaml" + (f" (known: {', '.join(known)})" if known else ""))

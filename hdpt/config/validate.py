@@ -15,6 +15,8 @@ SCHEMA_DIR_NAME = "schemas"
 
 def detect_kind(data: dict, path: Path) -> str | None:
     """The file kind from its keys (or, failing that, its folder name)."""
+    if "matrix" in data or "runs" in data:
+        return "jobs"
     if "engine" in data or "gearbox" in data:
         return "vehicle"
     if "kind" in data or "engine_speed" in data or "speed_throttle" in data:

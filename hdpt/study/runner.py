@@ -1,37 +1,34 @@
-"""Study orchestration: derived-schedule cache, a process pool, sweep-alpha and compare-schedules.
+"""Study orchestration: derived-schedule cache, sweep-alpha and compare-schedules on an engine.
 
-Every simulation of a study is independent, so they run in a pool of forked processes
-(``jobs``; 1 = in this process). Results do not depend on the number of jobs: each run is
-deterministic and results are collected in submission order.
+Every simulation of a study is independent, so they run on an engine (``hdpt.study.engine``): a
+pool of forked processes (``jobs``; 1 = in this process) or a Dask cluster. Results do not depend
+on either: each run is deterministic and results are collected in submission order. Tasks carry
+validated models (``RunTask``), not paths, so a worker on another machine needs no input files.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import os
 import re
-import signal
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures import TimeoutError as FuturesTimeout
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
-from functools import lru_cache
-from multiprocessing import active_children, get_context
 from pathlib import Path
 from typing import Any, Callable
 
 import yaml
 
-from hdpt import _jit_cache, stop
+from hdpt import _jit_cache
 from hdpt.api import RunInputs, file_sha256, run
-from hdpt.config import Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
-from hdpt.errors import Interrupted, SimulationFault, UsageError
+from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
+from hdpt.errors import SimulationFault, UsageError
 from hdpt.io import atomic
 from hdpt.study.derive import Derivation, DeriveSettings, derive
+from hdpt.study.engine import DaskEngine, LocalEngine
 from hdpt.units import frac_to_pct
+
+Engine = LocalEngine | DaskEngine
 
 Progress = Callable[[int, int], None]
 
@@ -152,10 +149,17 @@ def write_schedule(sched: Schedule, path: Path) -> None:
 
 
 def derived_schedule(
-    vehicle_path: Path, alpha: float, settings: DeriveSettings, *, vehicle: Vehicle | None = None, use_cache: bool = True
+    vehicle_path: Path,
+    alpha: float,
+    settings: DeriveSettings,
+    *,
+    vehicle: Vehicle | None = None,
+    use_cache: bool = True,
+    vehicle_sha256: str | None = None,
 ) -> tuple[Schedule, Derivation | None]:
-    """The derived schedule for (vehicle file, α, settings): from the cache, or derived and cached."""
-    sha = file_sha256(vehicle_path)
+    """The derived schedule for (vehicle file, α, settings): from the cache, or derived and cached.
+    ``vehicle`` (with the file's ``vehicle_sha256``) stands for the file's content where the file is not at hand."""
+    sha = vehicle_sha256 or file_sha256(vehicle_path)
     vehicle = vehicle or load_vehicle(vehicle_path)
     # keyed on the validated content too: tables read from CSV files next to the YAML count
     content = hashlib.sha256(vehicle.model_dump_json().encode()).hexdigest()
@@ -174,64 +178,13 @@ def derived_schedule(
     return d.schedule, d
 
 
-# ----------------------------------------------------------------------------- the pool
+# ----------------------------------------------------------------------------- the engine
 
 
-def pool_map(fn, items: list, jobs: int, progress: Progress | None = None) -> list:
-    """``[fn(x) for x in items]`` in ``jobs`` forked processes, in order, with progress."""
-    jobs = max(1, min(jobs, len(items)))
-    out: list = []
-    finished = [0]  # runs complete when a parallel stage stops early (not only those collected in order)
-    try:
-        if jobs == 1:
-            for k, it in enumerate(items):
-                stop.check()
-                out.append(fn(it))
-                if progress:
-                    progress(k + 1, len(items))
-            return out
-        ex = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("fork"))
-        futures = []
-        try:
-            futures = [ex.submit(fn, it) for it in items]
-            for k, fut in enumerate(futures):
-                while True:  # wait for the next result in order, but honour a stop request at once
-                    stop.check()
-                    try:
-                        res = fut.result(timeout=0.2)
-                        break
-                    except FuturesTimeout:
-                        continue
-                out.append(res)
-                if progress:
-                    progress(k + 1, len(items))
-        except BaseException:
-            finished[0] = sum(1 for f in futures if f.done() and not f.cancelled() and f.exception() is None)
-            # stopping early: ask the workers to stop too (each ends its run at the next segment,
-            # removing its temporary files), instead of waiting for their tasks to finish
-            for proc in active_children():
-                if proc.pid is None:  # not started: nothing to stop (an active child always has one)
-                    continue
-                with contextlib.suppress(OSError):
-                    os.kill(proc.pid, signal.SIGTERM)
-            raise
-        finally:
-            ex.shutdown(wait=True, cancel_futures=True)
-        return out
-    except BrokenProcessPool:
-        raise Interrupted(
-            f"a worker process of the study died (killed?) after {len(out)} of {len(items)} simulations of this stage; no study file was written"
-        ) from None
-    except Interrupted:
-        raise Interrupted(
-            f"interrupted: {max(len(out), finished[0])} of {len(items)} simulations of this stage had finished; "
-            "no study file was written (logs of finished runs, if asked for, are complete)"
-        ) from None
-    except KeyboardInterrupt:
-        raise Interrupted(
-            f"interrupted: {max(len(out), finished[0])} of {len(items)} simulations of this stage had finished; "
-            "no study file was written (logs of finished runs, if asked for, are complete)"
-        ) from None
+def pool_map(fn, items: list, jobs: int = 1, progress: Progress | None = None, engine: Engine | None = None) -> list:
+    """``[fn(x) for x in items]`` on ``engine`` (default: ``jobs`` forked processes), in order, with progress;
+    the first failure is raised (a study's table is all or nothing)."""
+    return (engine or LocalEngine(jobs)).map(fn, items, progress)
 
 
 def default_jobs() -> int:
@@ -244,43 +197,60 @@ DRIVABILITY_KEYS = ("shift_duration_p50_s", "shift_duration_p95_s", "slip_energy
 SUMMARY_KEYS = ("fuel_kg", "fuel_l_per_100km", "distance_km", "shift_count", "speed_error_rms_mps", "speed_error_max_mps", "trace_violation_s", "mpg_us")
 
 
-def _stamp(path: str) -> tuple[int, int]:
-    st = os.stat(path)
-    return st.st_mtime_ns, st.st_size
+@dataclass(frozen=True)
+class VehicleRef:
+    """A validated vehicle as a task carries it: the model, and the file it came from (for provenance)."""
+
+    vehicle: Vehicle
+    path: str
+    sha256: str
+
+    @classmethod
+    def load(cls, path: str | Path) -> VehicleRef:
+        return cls(load_vehicle(path), str(path), file_sha256(Path(path)))
 
 
-@lru_cache(maxsize=64)
-def _load_cached(kind: str, path: str, stamp: tuple[int, int]):
-    return {"vehicle": load_vehicle, "cycle": load_cycle, "schedule": load_schedule}[kind](path)
+@dataclass(frozen=True)
+class RunTask:
+    """One simulation: vehicle × cycle × schedule × α, with where its log goes (None: no log)."""
+
+    vehicle: VehicleRef
+    cycle: Cycle
+    cycle_path: str
+    schedule: Schedule
+    schedule_path: str
+    alpha_deg: float
+    stepping: str = "fixed"
+    log_dir: str | None = None
+    name: str | None = None
+    dt_s: float = 1e-3
 
 
-def _load(kind: str, path: str):
-    """Each worker reads a file once per version (keyed by modification time and size)."""
-    return _load_cached(kind, path, _stamp(path))
-
-
-@lru_cache(maxsize=64)
-def _derived_cached(vehicle_path: str, stamp: tuple[int, int], alpha: float, settings: DeriveSettings) -> Schedule:
-    return derived_schedule(Path(vehicle_path), alpha, settings, vehicle=_load("vehicle", vehicle_path))[0]
-
-
-def _derived(vehicle_path: str, alpha: float, settings: DeriveSettings) -> Schedule:
-    return _derived_cached(vehicle_path, _stamp(vehicle_path), alpha, settings)
-
-
-def _run_task(args):
-    """Simulate one (vehicle, cycle, α, schedule) — the schedule given, or derived for α."""
-    vehicle_path, cycle_path, alpha, schedule_ref, settings, log_dir, name, stepping = args
-    veh = _load("vehicle", vehicle_path)
-    sched = _derived(vehicle_path, alpha, settings) if schedule_ref == "derived" else _load("schedule", schedule_ref)
-    cyc = _load("cycle", cycle_path)
-    sched_path = Path(schedule_ref) if schedule_ref != "derived" else cache_dir() / f"derived α={alpha:g}"
-    inputs = RunInputs(veh, cyc, sched, Path(vehicle_path), Path(cycle_path), sched_path)
+def simulate_task(task: RunTask) -> dict:
+    """The whole summary of one run (in a worker)."""
+    veh = task.vehicle
+    inputs = RunInputs(veh.vehicle, task.cycle, task.schedule, Path(veh.path), Path(task.cycle_path), Path(task.schedule_path), vehicle_sha256=veh.sha256)
     try:
-        out = run(inputs, alpha_deg=alpha, out_dir=log_dir, write_log=log_dir is not None, name=name if log_dir else None, stepping=stepping)
+        out = run(
+            inputs,
+            alpha_deg=task.alpha_deg,
+            dt_s=task.dt_s,
+            out_dir=task.log_dir,
+            write_log=task.log_dir is not None,
+            name=task.name if task.log_dir else None,
+            stepping=task.stepping,
+        )
     except SimulationFault as f:  # say which run of the study it was
-        raise SimulationFault(f.kind, f.time_s, f.state, f"{f.detail} [run {veh.name} / {cyc.name} / {sched.name}, α = {alpha:g}°]") from None
-    return {k: out.summary[k] for k in SUMMARY_KEYS} | out.summary["drivability"] | {"schedule": sched.name}
+        raise SimulationFault(
+            f.kind, f.time_s, f.state, f"{f.detail} [run {veh.vehicle.name} / {task.cycle.name} / {task.schedule.name}, α = {task.alpha_deg:g}°]"
+        ) from None
+    return out.summary
+
+
+def _run_task(task: RunTask) -> dict:
+    """The figures a study's table keeps of one run."""
+    summary = simulate_task(task)
+    return {k: summary[k] for k in SUMMARY_KEYS} | summary["drivability"] | {"schedule": summary["schedule"]}
 
 
 def _log_name(stem: str, stepping: str) -> str:
@@ -288,10 +258,19 @@ def _log_name(stem: str, stepping: str) -> str:
     return stem if stepping == "fixed" else f"{stem}-{stepping}"
 
 
-def _derive_task(args):
-    vehicle_path, alpha, settings = args
-    derived_schedule(Path(vehicle_path), alpha, settings)
-    return alpha
+def derive_task(args: tuple[VehicleRef, float, DeriveSettings]) -> Schedule:
+    """The derived schedule for (vehicle, α, settings), from the cache of the machine it runs on, or derived."""
+    ref, alpha, settings = args
+    return derived_schedule(Path(ref.path), alpha, settings, vehicle=ref.vehicle, vehicle_sha256=ref.sha256)[0]
+
+
+def derive_all(ref: VehicleRef, alphas: list[float], settings: DeriveSettings, engine: Engine, progress: Progress | None = None) -> dict[float, Schedule]:
+    scheds = engine.map(derive_task, [(ref, a, settings) for a in alphas], progress)
+    return dict(zip(alphas, scheds))
+
+
+def _derived_path(alpha: float) -> str:
+    return str(cache_dir() / f"derived α={alpha:g}")
 
 
 # ----------------------------------------------------------------------------- sweep-alpha
@@ -307,10 +286,12 @@ def sweep(
     log_dir: Path | None = None,
     progress: Progress | None = None,
     stepping: str = "fixed",
+    engine: Engine | None = None,
 ) -> dict:
-    vehicle_path = Path(vehicle_path)
-    veh = load_vehicle(vehicle_path)
-    cyc_names = [load_cycle(c).name for c in cycles]
+    engine = engine or LocalEngine(jobs)
+    ref = VehicleRef.load(vehicle_path)
+    veh = ref.vehicle
+    cycs = [load_cycle(c) for c in cycles]
     total = len(alphas) * (1 + len(cycles))
     done = [0]
 
@@ -319,14 +300,25 @@ def sweep(
             progress(done[0] + k, total)
 
     # derive every α's schedule first (cached), then drive all cycles with them
-    pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in alphas], jobs, tick)
+    scheds = derive_all(ref, alphas, settings, engine, tick)
     done[0] = len(alphas)
     tasks = [
-        (str(vehicle_path), str(c), a, "derived", settings, str(log_dir) if log_dir else None, _log_name(f"{veh.name}-{n}-a{a:g}_derived", stepping), stepping)
+        RunTask(
+            ref,
+            cyc,
+            str(c),
+            scheds[a],
+            _derived_path(a),
+            a,
+            stepping,
+            str(log_dir) if log_dir else None,
+            _log_name(f"{veh.name}-{cyc.name}-a{a:g}_derived", stepping),
+        )
         for a in alphas
-        for c, n in zip(cycles, cyc_names)
+        for c, cyc in zip(cycles, cycs)
     ]
-    results = pool_map(_run_task, tasks, jobs, tick)
+    results = engine.map(_run_task, tasks, tick)
+    cyc_names = [c.name for c in cycs]
     out: dict[str, Any] = {
         "vehicle": veh.name,
         "vehicle_file": str(vehicle_path),
@@ -374,28 +366,31 @@ def compare(
     log_dir: Path | None = None,
     progress: Progress | None = None,
     stepping: str = "fixed",
+    engine: Engine | None = None,
 ) -> dict:
-    vehicle_path = Path(vehicle_path)
-    veh = load_vehicle(vehicle_path)
-    cyc_names = [load_cycle(c).name for c in cycles]
+    engine = engine or LocalEngine(jobs)
+    ref = VehicleRef.load(vehicle_path)
+    veh = ref.vehicle
+    cycs = [load_cycle(c) for c in cycles]
+    cyc_names = [c.name for c in cycs]
     configs = [baseline, *candidates]
-    derived_alphas = sorted({c.alpha_deg for c in configs if c.schedule == "derived"})
-    pool_map(_derive_task, [(str(vehicle_path), a, settings) for a in derived_alphas], jobs)
+    scheds = derive_all(ref, sorted({c.alpha_deg for c in configs if c.schedule == "derived"}), settings, engine)
     tasks = [
-        (
-            str(vehicle_path),
+        RunTask(
+            ref,
+            cyc,
             str(c),
+            scheds[cfg.alpha_deg] if cfg.schedule == "derived" else load_schedule(cfg.schedule),
+            _derived_path(cfg.alpha_deg) if cfg.schedule == "derived" else cfg.schedule,
             cfg.alpha_deg,
-            cfg.schedule,
-            settings,
-            str(log_dir) if log_dir else None,
-            _log_name(f"{veh.name}-{n}-{cfg.name}", stepping),
             stepping,
+            str(log_dir) if log_dir else None,
+            _log_name(f"{veh.name}-{cyc.name}-{cfg.name}", stepping),
         )
         for cfg in configs
-        for c, n in zip(cycles, cyc_names)
+        for c, cyc in zip(cycles, cycs)
     ]
-    results = pool_map(_run_task, tasks, jobs, progress)
+    results = engine.map(_run_task, tasks, progress)
     by = {(cfg.name, n): results[k * len(cycles) + ci] for k, cfg in enumerate(configs) for ci, n in enumerate(cyc_names)}
     base_rows = {n: by[(baseline.name, n)] for n in cyc_names}
     out: dict[str, Any] = {

@@ -22,7 +22,8 @@ ALLOWED = {
     "plant": {"api", "compile", "sim", "summary"},  # the plant stepped from outside (public API)
     "can": set(),  # the J1939 messages: bytes and SI, nothing of the simulator
     "hil": {"api", "can", "compile", "config", "io", "plant", "sim", "summary"},  # hdpt hil / hdpt ecu over a CAN bus
-    "cli": {"api", "config", "hil", "io", "plant", "study", "summary"},
+    "project": {"config", "io"},  # hdpt init: a new project folder from the shipped data
+    "cli": {"api", "config", "hil", "io", "plant", "project", "study", "summary"},
     "__main__": {"cli"},
 }
 PURE = ("model", "sim")  # the physics and the kernel: nothing of files, YAML, MCAP, CAN or click

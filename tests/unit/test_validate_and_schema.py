@@ -16,7 +16,7 @@ from tests.conftest import CYCLES, HD16T, ROOT, SCHEDULES, VEHICLES
 SHIPPED = [(p, "vehicle") for p in VEHICLES] + [(p, "cycle") for p in CYCLES] + [(p, "schedule") for p in SCHEDULES]
 
 
-@pytest.mark.parametrize("kind", ["vehicle", "cycle", "schedule"])
+@pytest.mark.parametrize("kind", ["vehicle", "cycle", "schedule", "jobs"])
 def test_committed_schema_equals_hdpt_schema(kind):
     r = CliRunner().invoke(main, ["schema", kind])
     assert r.exit_code == 0
