@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
-_COMPILED = ["_jit.py", "model", "sim", "io/encode.py"]
+_COMPILED = ["_jit.py", "model", "sim", "io/encode.py", "io/decode.py"]
 
 
 def source_hash() -> str:

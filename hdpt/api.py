@@ -83,6 +83,10 @@ def describe_events(ev: np.ndarray) -> list[tuple[float, int, str, str]]:
     return out
 
 
+TIMESERIES_FORMATS = ("parquet", "csv")
+LOG_TIMES = ("sim", "wall")
+
+
 @dataclass
 class RunOutput:
     summary: dict
@@ -90,6 +94,17 @@ class RunOutput:
     mcap_path: Path | None
     summary_path: Path | None
     timings_s: dict
+    timeseries_path: Path | None = None
+
+    @property
+    def timeseries(self):
+        """The log rows as a pyarrow Table: named columns, units in the field metadata (``.to_pandas()``,
+        ``polars.from_arrow``). Kept when the run has no ``out_dir`` or was given ``timeseries=``."""
+        if self.result.log is None:
+            raise UsageError("this run kept no log rows: run it without out_dir, or with timeseries='parquet' (or 'csv')")
+        from hdpt.io.tables import timeseries_table
+
+        return timeseries_table(self.result.log, self.result.compiled.clutch_names)
 
 
 STEPPING = ("fixed", "adaptive")
@@ -122,11 +137,17 @@ def run(
     strict: bool = False,
     stepping: str = "fixed",
     dt_long_s: float = DT_LONG_S,
+    timeseries: str | None = None,
+    log_time: str = "sim",
 ) -> RunOutput:
     """Simulate one vehicle × cycle × schedule. With ``out_dir``, write the summary JSON and (unless
     ``write_log`` is False) the MCAP log there, each complete or not at all. ``strict`` makes leaving
     the fuel map's grid a fault instead of a clamp that is reported in the summary. ``stepping`` is
-    ``"fixed"`` (every step ``dt_s``) or ``"adaptive"`` (``dt_long_s`` while nothing fast happens)."""
+    ``"fixed"`` (every step ``dt_s``) or ``"adaptive"`` (``dt_long_s`` while nothing fast happens).
+    ``timeseries`` (``"parquet"`` or ``"csv"``) also writes the log rows as ``<stem>.timeseries.<fmt>``
+    and keeps them for ``out.timeseries``. ``log_time``: the MCAP log times are the simulated time
+    (``"sim"``, the default: two runs line up in Foxglove and the same run gives the same file) or the
+    wall-clock start plus the simulated time (``"wall"``)."""
     veh = inputs.vehicle
     try:
         dt_s, log_rate_hz, dt_long_s = float(dt_s), float(log_rate_hz), float(dt_long_s)
@@ -134,6 +155,12 @@ def run(
     except (TypeError, ValueError) as exc:
         raise UsageError(f"the step, log rate, long step and α must be numbers: {exc}") from None
     check_step_and_log_rate(dt_s, log_rate_hz)
+    if timeseries is not None and timeseries not in TIMESERIES_FORMATS:
+        raise UsageError(f"timeseries format {timeseries!r} is not one of {', '.join(TIMESERIES_FORMATS)}")
+    if timeseries is not None and log_rate_hz == 0:
+        raise UsageError("a time series needs log rows: give a log rate above 0")
+    if log_time not in LOG_TIMES:
+        raise UsageError(f"log time {log_time!r} is not one of {', '.join(LOG_TIMES)}")
     if stepping not in STEPPING:
         raise UsageError(f"stepping {stepping!r} is not one of {', '.join(STEPPING)}")
     if stepping == "adaptive":
@@ -144,7 +171,7 @@ def run(
         inputs.cycle,
         inputs.schedule,
         dt_s=dt_s,
-        log_rate_hz=log_rate_hz if write_log else 0.0,
+        log_rate_hz=log_rate_hz if write_log or timeseries else 0.0,
         alpha_deg=alpha,
         schedule_file=str(inputs.schedule_path),
         vehicle_file=str(inputs.vehicle_path),
@@ -154,22 +181,35 @@ def run(
     )
     timings = {"compile_s": time.perf_counter() - t0}
     stem = name or output_stem(inputs, alpha, dt_s, stepping, dt_long_s)
-    files = RunFiles(out_dir, stem, write_log=write_log, log_rows=compiled.n_steps // compiled.params.log_every + 1 if write_log else 0)
+    files = RunFiles(
+        out_dir,
+        stem,
+        write_log=write_log,
+        log_rows=compiled.n_steps // compiled.params.log_every + 1 if write_log else 0,
+        timeseries=timeseries,
+    )
+    kept: list[np.ndarray] = []
     try:
         log = files.open_log(
-            start_ns=time.time_ns(),
+            start_ns=0 if log_time == "sim" else time.time_ns(),
             clutches=compiled.clutch_names,
             config=_config_docs(inputs, alpha),
-            run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz),
+            run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz, stepping, dt_long_s, log_time),
         )
         sink = None
         if log is not None:
             log.event(compiled.params.t0_s, INFO, f"hdpt {__version__}: {stem}, α = {alpha:g}°, dt = {s_to_ms(dt_s):g} ms, {stepping} stepping")
+        if log is not None or (timeseries and out_dir is not None):
 
             def sink(rows: np.ndarray, events: np.ndarray) -> None:
-                log.write_rows(rows, describe_events(events))
+                if log is not None:
+                    log.write_rows(rows, describe_events(events))
+                if timeseries:
+                    kept.append(rows.copy())
 
         res = _simulate(compiled, files, sink, progress, out_dir)
+        if kept:
+            res.log = np.concatenate(kept)
         timings["simulate_and_log_s"] = time.perf_counter() - t0 - timings["compile_s"]
         summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha, density_kg_per_l=veh.engine.fuel_density_kg_per_l)
         summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}
@@ -179,9 +219,9 @@ def run(
                 INFO,
                 f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts",
             )
-        files.commit(summary, flatten({k: v for k, v in summary.items() if k != "inputs"}))
+        files.commit(summary, flatten({k: v for k, v in summary.items() if k != "inputs"}), timeseries=res.log, clutches=compiled.clutch_names)
         timings["total_s"] = time.perf_counter() - t0
-        return RunOutput(summary, res, files.mcap_path, files.summary_path, timings)
+        return RunOutput(summary, res, files.mcap_path, files.summary_path, timings, files.timeseries_path)
     finally:
         files.discard()
 
@@ -235,7 +275,9 @@ def check_long_step(dt_s: float, dt_long_s: float) -> None:
         raise UsageError(f"long step {s_to_ms(dt_long_s):g} ms is not a whole number of {s_to_ms(dt_s):g} ms steps")
 
 
-def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> dict[str, str]:
+def _run_metadata(
+    inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float, stepping: str = "fixed", dt_long_s: float = DT_LONG_S, log_time: str = "sim"
+) -> dict[str, str]:
     return {
         "hdpt_version": __version__,
         "vehicle": inputs.vehicle.name,
@@ -252,5 +294,6 @@ def _run_metadata(inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: flo
         "stepping": stepping,
         "dt_long_s": f"{dt_long_s:g}" if stepping == "adaptive" else "",
         "log_rate_hz": f"{log_rate_hz:g}",
+        "log_time": log_time,
         "units": "SI; field names carry the unit (_mps, _radps, _nm, _w, _kgps, _pa, _m, _n, _frac)",
     }

@@ -119,7 +119,15 @@ def main() -> None:
     help="fixed: every step --dt-ms; adaptive: --dt-long-ms while nothing fast happens (README, Adaptive stepping).",
 )
 @click.option("--dt-long-ms", type=float, default=None, help="Adaptive stepping's long step, ms (default 50; at most 100).")
-def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms):
+@click.option("--timeseries", type=click.Choice(["parquet", "csv"]), help="Also write the log rows as <stem>.timeseries.parquet (or .csv), named columns.")
+@click.option(
+    "--log-time",
+    type=click.Choice(["sim", "wall"]),
+    default="sim",
+    show_default=True,
+    help="MCAP log times: simulated time (runs line up in Foxglove; the same run gives the same file) or wall-clock start + simulated time.",
+)
+def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms, timeseries, log_time):
     """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
     from hdpt import api
     from hdpt.summary import format_table
@@ -143,6 +151,8 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
             strict=strict,
             stepping=stepping,
             dt_long_s=api.DT_LONG_S if dt_long_ms is None else ms_to_s(dt_long_ms),
+            timeseries=timeseries,
+            log_time=log_time,
         )
     finally:
         bar.close()
@@ -150,7 +160,7 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
         click.echo(json.dumps(out.summary, indent=2))
     else:
         click.echo(format_table(out.summary))
-    for p in (out.mcap_path, out.summary_path):
+    for p in (out.mcap_path, out.timeseries_path, out.summary_path):
         if p is not None:
             click.echo(f"wrote {p}", err=as_json)
 
@@ -654,6 +664,105 @@ def init(folder, template):
     for f in p.files:
         click.echo(f"wrote {f}")
     click.echo(f"next: cd {p.folder} && hdpt run {p.vehicle.relative_to(p.folder)}")
+
+
+@main.command()
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["parquet", "csv"]), default="parquet", show_default=True, help="Table format.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="File to write (default: <log stem>.timeseries.<format> next to the log).")
+def export(log, fmt, output):
+    """A run's MCAP log as a table: one row per log row, one named column per field (units in the names)."""
+    from pathlib import Path
+
+    from hdpt.io import tables
+
+    path = Path(log)
+    _check_log_file(path)
+    out = Path(output) if output else path.with_name(f"{path.stem}.timeseries.{fmt}")
+    try:
+        arr, clutches, _ = tables.log_from_mcap(path)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        raise _not_a_log(path, exc) from None
+    tables.write_timeseries(tables.timeseries_table(arr, clutches), out, fmt)
+    click.echo(f"wrote {out} ({arr.shape[0]} rows, {arr.shape[1]} columns)")
+
+
+@main.command()
+@click.argument("a", type=click.Path(dir_okay=False))
+@click.argument("b", type=click.Path(dir_okay=False))
+@click.option("--all", "show_all", is_flag=True, help="Also list the figures that are the same.")
+@click.option("--json", "as_json", is_flag=True, help="Every figure as JSON on stdout.")
+def diff(a, b, show_all, as_json):
+    """Two runs' summaries (A, B: .summary.json files) figure by figure, with the change B − A and its relative size."""
+    from pathlib import Path
+
+    from hdpt.errors import UsageError
+    from hdpt.summary import diff_summaries
+
+    docs = []
+    for p in (a, b):
+        try:
+            d = json.loads(Path(p).read_text())
+        except FileNotFoundError:
+            raise UsageError(f"{p}: no such file") from None
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise UsageError(f"{p}: not a summary JSON file ({type(exc).__name__})") from None
+        if not isinstance(d, dict) or "fuel_kg" not in d:
+            raise UsageError(f"{p}: not an hdpt summary (no fuel_kg)")
+        docs.append(d)
+    rows = diff_summaries(*docs)
+    if as_json:
+        click.echo(json.dumps(rows, indent=1))
+        return
+    shown = [r for r in rows if show_all or not r["same"]]
+    click.echo(f"A = {a}\nB = {b}")
+    _print_table(
+        ["figure", "A", "B", "B − A", "rel."],
+        [
+            [
+                r["key"],
+                _short(r["a"]),
+                _short(r["b"]),
+                _fmt(r["change"], "{:+.6g}"),
+                _fmt(None if r["rel_change"] is None else 100 * r["rel_change"], "{:+.3f} %"),
+            ]
+            for r in shown
+        ],
+    )
+    click.echo(f"{sum(1 for r in rows if not r['same'])} of {len(rows)} figures differ")
+
+
+def _short(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    text = str(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _check_log_file(path) -> None:
+    import stat as _stat
+
+    from hdpt.errors import UsageError
+
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not _stat.S_ISREG(mode):
+        raise UsageError(f"{path}: not a regular file")
+
+
+def _not_a_log(path, exc):
+    from hdpt.errors import UsageError
+
+    why = "not a valid MCAP file" if "magic" in str(exc) or not str(exc) else f"{type(exc).__name__}"
+    return UsageError(f"{path}: cannot read: {why} (is it an hdpt run's .mcap log?)")
 
 
 @main.command()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -229,3 +230,29 @@ def format_table(s: dict) -> str:
     ]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k.ljust(w)}  {v}" for k, v in rows)
+
+
+def _flat_figures(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flat_figures(v, key + "."))
+        elif isinstance(v, bool | int | float | str) or v is None:
+            out[key] = v
+    return out
+
+
+def diff_summaries(a: dict, b: dict) -> list[dict[str, Any]]:
+    """Figure by figure, A against B: every key of either summary (nested keys dotted), both values, and
+    for numbers the change B − A and the relative change (B − A) / |A| (None where A is 0 or either is missing)."""
+    fa, fb = _flat_figures(a), _flat_figures(b)
+    keys = list(fa) + [k for k in fb if k not in fa]
+    rows = []
+    for k in keys:
+        va, vb = fa.get(k), fb.get(k)
+        num = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (va, vb))
+        delta = float(vb) - float(va) if num else None  # type: ignore[arg-type]
+        rel = delta / abs(float(va)) if delta is not None and va != 0 else None  # type: ignore[arg-type]
+        rows.append({"key": k, "a": va, "b": vb, "change": delta, "rel_change": rel, "same": va == vb})
+    return rows

@@ -6,7 +6,6 @@ with hdpt's own data.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import matplotlib
@@ -15,8 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hdpt import stop  # noqa: E402
 from hdpt.io import atomic  # noqa: E402
+from hdpt.io.tables import read_log  # noqa: E402
 from hdpt.units import mps_to_mph, per_h_to_per_s, per_s_to_per_h, radps_to_rpm, rpm_to_radps, w_to_kw  # noqa: E402
 
 
@@ -103,29 +102,6 @@ def compare_figure(cmp: dict, path: Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- hdpt plot LOG.mcap
-
-
-def read_log(path: Path, topics=("/driver", "/engine", "/vehicle", "/fuel", "/gearbox")) -> tuple[dict, dict]:
-    """Columns per topic ({topic: {field: array}}) and the JSON attachments of an hdpt log."""
-    from mcap.reader import make_reader
-
-    cols: dict[str, dict[str, list]] = {t: {} for t in topics}
-    with Path(path).open("rb") as fh:
-        reader = make_reader(fh)
-        for n, (_, channel, msg) in enumerate(reader.iter_messages(topics=list(topics))):
-            if n % 100_000 == 0:
-                stop.check()  # a SIGTERM ends a long read like Ctrl-C
-            d = json.loads(msg.data)
-            tgt = cols[channel.topic]
-            for k, v in d.items():
-                if isinstance(v, dict):
-                    for c, inner in v.items():
-                        for f, x in inner.items():
-                            tgt.setdefault(f"{k}.{c}.{f}", []).append(x)
-                else:
-                    tgt.setdefault(k, []).append(v)
-        attachments = {a.name: json.loads(a.data) for a in reader.iter_attachments() if a.media_type == "application/json"}
-    return {t: {k: np.asarray(v) for k, v in d.items()} for t, d in cols.items()}, attachments
 
 
 def plot_log(path: Path, out_dir: Path) -> list[Path]:

@@ -21,9 +21,11 @@ LOG_BYTES_PER_ROW = 265  # measured: 24.6 MB for FTP-75's 93,700 rows at 50 Hz (
 
 
 class RunFiles:
-    def __init__(self, out_dir: str | Path | None, stem: str, *, write_log: bool, log_rows: int) -> None:
+    def __init__(self, out_dir: str | Path | None, stem: str, *, write_log: bool, log_rows: int, timeseries: str | None = None) -> None:
         self.summary_path: Path | None = None
         self.mcap_path: Path | None = None
+        self.timeseries_path: Path | None = None
+        self.timeseries_format = timeseries
         self._tmp_log: Path | None = None
         self._stream: BinaryIO | None = None
         self.log: RunLog | None = None
@@ -39,7 +41,9 @@ class RunFiles:
         self.summary_path = out / f"{stem}.summary.json"
         if write_log:
             self.mcap_path = out / f"{stem}.mcap"
-        for final in (self.summary_path, self.mcap_path):
+        if timeseries:
+            self.timeseries_path = out / f"{stem}.timeseries.{timeseries}"
+        for final in (self.summary_path, self.mcap_path, self.timeseries_path):
             if final is not None:
                 atomic.check_target(final)  # before simulating: a folder in the way is found now
 
@@ -64,16 +68,20 @@ class RunFiles:
         self._tmp_log = None
         return fault_path
 
-    def commit(self, summary: dict, log_metadata: dict[str, str]) -> None:
-        """Finish the log, write the summary, and rename both into place (log first)."""
+    def commit(self, summary: dict, log_metadata: dict[str, str], timeseries: Any = None, clutches: tuple[str, ...] = ()) -> None:
+        """Finish the log, write the time series and the summary, and rename them into place (the summary last)."""
         tmp_summary = atomic.temp_path(self.summary_path) if self.summary_path is not None else None
         try:
-            for final in (self.summary_path, self.mcap_path):
+            for final in (self.summary_path, self.mcap_path, self.timeseries_path):
                 if final is not None:
-                    atomic.check_target(final)  # both still usable (checked again: a run takes a while)
+                    atomic.check_target(final)  # still usable (checked again: a run takes a while)
             if self.log is not None:
                 self.log.finish(log_metadata)
                 self._close()
+            if self.timeseries_path is not None and timeseries is not None and self.timeseries_format:
+                from hdpt.io.tables import timeseries_table, write_timeseries
+
+                write_timeseries(timeseries_table(timeseries, clutches), self.timeseries_path, self.timeseries_format)
             if tmp_summary is not None:
                 tmp_summary.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
             if self.mcap_path is not None and self._tmp_log is not None:

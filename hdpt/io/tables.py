@@ -8,6 +8,7 @@ back (``pq.read_schema(path).field("fuel_rate_kgps").metadata``).
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -15,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from hdpt import stop
 from hdpt.io import atomic
-from hdpt.sim.layout import LOG, LOGC, log_columns
+from hdpt.sim.layout import LOG, LOGC, log_columns, topics
 
 FORMATS = ("parquet", "csv")
 
@@ -122,3 +124,58 @@ def write_table(rows: list[dict[str, Any]], stem: Path, first: Iterable[str] = (
     finally:
         atomic.discard(tmp)
     return [pq_path, csv_path]
+
+
+def read_log(path: Path, topics=("/driver", "/engine", "/vehicle", "/fuel", "/gearbox")) -> tuple[dict, dict]:
+    """Columns per topic ({topic: {field: array}}) and the JSON attachments of an hdpt log."""
+    from mcap.reader import make_reader
+
+    from hdpt.io.decode import read_numbers
+
+    fast = read_numbers(Path(path), tuple(topics))
+    if fast is not None:
+        return fast
+
+    cols: dict[str, dict[str, list]] = {t: {} for t in topics}
+    with Path(path).open("rb") as fh:
+        reader = make_reader(fh)
+        for n, (_, channel, msg) in enumerate(reader.iter_messages(topics=list(topics))):
+            if n % 100_000 == 0:
+                stop.check()  # a SIGTERM ends a long read like Ctrl-C
+            d = json.loads(msg.data)
+            tgt = cols[channel.topic]
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    for c, inner in v.items():
+                        for f, x in inner.items():
+                            tgt.setdefault(f"{k}.{c}.{f}", []).append(x)
+                else:
+                    tgt.setdefault(k, []).append(v)
+        attachments = {a.name: json.loads(a.data) for a in reader.iter_attachments() if a.media_type == "application/json"}
+    return {t: {k: np.asarray(v) for k, v in d.items()} for t, d in cols.items()}, attachments
+
+
+def log_from_mcap(path: Path) -> tuple[np.ndarray, tuple[str, ...], dict]:
+    """An hdpt run's MCAP log back as the log array (the columns of ``log_columns``), its clutch names and
+    the JSON attachments. Values are those of the log: 7 significant digits, times to the microsecond."""
+    cols, att = read_log(path, tuple(topics()))
+    clutches = tuple(att.get("vehicle.json", {}).get("gearbox", {}).get("clutches", {}))
+    t = cols["/vehicle"].get("t_s")
+    if t is None or not len(t):
+        raise ValueError(f"{path}: no /vehicle messages — is this an hdpt log?")
+    names = log_columns(clutches)
+    out = np.empty((len(t), len(names)))
+    for k, m in enumerate(LOG):
+        src = cols[m.topic] if m.topic else None
+        if m == LOG.time_s:
+            out[:, k] = t
+        elif src is None or m.json_name not in src or len(src[m.json_name]) != len(t):
+            out[:, k] = np.nan
+        else:
+            out[:, k] = src[m.json_name]
+    g = cols["/gearbox"]
+    for i, c in enumerate(clutches):
+        for j, mc in enumerate(LOGC):
+            v = g.get(f"clutches.{c}.{mc.json_name}")
+            out[:, len(LOG) + i * len(LOGC) + j] = v if v is not None and len(v) == len(t) else np.nan
+    return out, clutches, att
