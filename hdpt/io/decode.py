@@ -26,7 +26,7 @@ def scan_chunk(buf, wanted, values, n_values, msg_chan, msg_time, msg_first, msg
     """Message records of one decompressed chunk: for each on a ``wanted`` channel, its channel, log time,
     index of its first value and byte offset of its JSON text, and its JSON numbers appended to ``values``. Returns (n_values, n_msgs),
     or (-1, -1) when the arrays are too small."""
-    pos = 0
+    pos = np.int64(0)
     n = buf.shape[0]
     while pos + 9 <= n:
         op = buf[pos]
