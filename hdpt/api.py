@@ -100,7 +100,7 @@ class RunOutput:
     def timeseries(self):
         """The log rows as a pyarrow Table: named columns, units in the field metadata (``.to_pandas()``,
         ``polars.from_arrow``). Kept when the run has no ``out_dir`` or was given ``timeseries=``."""
-        if self.result.log is None:
+        if self.result.log is None or not len(self.result.log):
             raise UsageError("this run kept no log rows: run it without out_dir, or with timeseries='parquet' (or 'csv')")
         from hdpt.io.tables import timeseries_table
 
