@@ -210,6 +210,8 @@ def run(
         res = _simulate(compiled, files, sink, progress, out_dir)
         if kept:
             res.log = np.concatenate(kept)
+        elif out_dir is not None or not write_log:
+            res.log = None  # no rows were asked for (a log rate of 0 still leaves the first row)
         timings["simulate_and_log_s"] = time.perf_counter() - t0 - timings["compile_s"]
         summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha, density_kg_per_l=veh.engine.fuel_density_kg_per_l)
         summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}

@@ -51,7 +51,7 @@ def test_batch_on_dask_equals_serial_and_resumes(elsewhere, dask2):
     job = B.load_job("jobs.yaml")
     serial = B.run_batch(job, "jobs.yaml", "serial", engine=LocalEngine(1))
     assert len(serial.rows) == 18 and serial.computed == 18 and not serial.failures
-    dist = B.run_batch(job, "jobs.yaml", "dask", engine=dask2)
+    B.run_batch(job, "jobs.yaml", "dask", engine=dask2)
     assert dask2.workers == 2
     a, b = pd.read_parquet("serial/runs.parquet"), pd.read_parquet("dask/runs.parquet")
     assert a.shape == b.shape == (18, a.shape[1]) and a.shape[1] > 100

@@ -60,7 +60,7 @@ def test_a_run_with_files_and_no_timeseries_says_how_to_keep_them(tmp_path):
 
     out = run(load_inputs(HD16T, cycle="nycc"), out_dir=tmp_path, write_log=False)
     with pytest.raises(UsageError, match="timeseries="):
-        out.timeseries
+        _ = out.timeseries
 
 
 def test_diff_of_two_runs_figure_by_figure(nycc_run, tmp_path):
@@ -72,7 +72,7 @@ def test_diff_of_two_runs_figure_by_figure(nycc_run, tmp_path):
     rows = {x["key"]: x for x in json.loads(r.output)}
     fa, fb = (json.loads(Path(p).read_text())["fuel_kg"] for p in (a, b))
     assert rows["fuel_kg"]["rel_change"] == pytest.approx(fb / fa - 1) and rows["alpha_deg"]["change"] == 25
-    assert rows["energy_audit.fuel_j"]["a"] > 0 and not rows["fuel_kg"]["same"]
+    assert rows["energy_audit.fuel_energy_j"]["a"] > 0 and not rows["fuel_kg"]["same"]
     r = CliRunner().invoke(main, ["diff", a, b])
     assert r.exit_code == 0 and "fuel_kg" in r.output and "%" in r.output and "figures differ" in r.output
     assert CliRunner().invoke(main, ["diff", a, str(tmp_path / "nothing.json")]).exit_code == 2
