@@ -766,6 +766,20 @@ def _not_a_log(path, exc):
 
 
 @main.command()
+@click.option("--vehicle", help="Vehicle whose clutches the pressure panel shows (default: hd16t's five).")
+def layout(vehicle):
+    """Print hdpt's Foxglove layout (hdpt layout > hdpt.json, then in Foxglove: Layouts → Import from file)."""
+    from hdpt.io.layout import layout_json
+
+    if vehicle:
+        from hdpt.config import load_vehicle, resolve_file
+
+        click.echo(layout_json(tuple(load_vehicle(resolve_file(vehicle, "vehicle")).gearbox.clutches)))
+    else:
+        click.echo(layout_json())
+
+
+@main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--kind", type=click.Choice(["vehicle", "cycle", "schedule", "jobs"]), help="File kind (default: detected from the keys).")
 def validate(files, kind):

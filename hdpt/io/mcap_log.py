@@ -178,6 +178,14 @@ def _layout(clutches: tuple[str, ...]):
     return (np.array(first, np.int64), np.array(cols, np.int64), np.array(kinds, np.int64), np.frombuffer(b"".join(lits), np.uint8).copy(), lit_off)
 
 
+def channel_metadata(topic: str, clutches: tuple[str, ...], run_metadata: dict[str, str]) -> dict[str, str]:
+    """A plant channel's metadata: its rate and the unit of every field (JSON), beside the schema's descriptions."""
+    units = {m.json_name: m.unit for m in channel_columns(topic)}
+    if topic == LOGC.pressure_pa.topic:
+        units |= {f"clutches.{c}.{m.json_name}": m.unit for c in clutches for m in LOGC}
+    return {"rate_hz": run_metadata.get("log_rate_hz", ""), "units": json.dumps(units, ensure_ascii=False)}
+
+
 class RunLog:
     """Streams one run into an MCAP file. Use ``write_rows`` per kernel segment, then ``finish``."""
 
@@ -203,7 +211,7 @@ class RunLog:
                 encoding="jsonschema",
                 data=json.dumps(channel_schema(topic, clutches)).encode(),
             )
-            ids.append(self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid))
+            ids.append(self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid, metadata=channel_metadata(topic, clutches, run_metadata)))
         self.channel_ids = np.array(ids, np.int64)
         self.layout = _layout(clutches)
         self.max_row_bytes = int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 24 * len(self.layout[1]))

@@ -69,6 +69,7 @@ from hdpt.sim.layout import (
     S,
     X,
 )
+from hdpt.units import KMH, RPM
 
 PHASE_IN_GEAR, PHASE_RELEASE, PHASE_APPLY = 0, 1, 2
 N_X, N_XC, N_S, N_SC, N_LOG, N_LOGC = len(X), len(XC), len(S), len(SC), len(LOG), len(LOGC)
@@ -891,7 +892,9 @@ def write_log_rows(log, row, x, s, acc, w, width, to_log, m, every, t, dt, t_aux
     w[LOG.pedal_brake_frac] = x[X.pedal_brake]
     w[LOG.foot_on_brake] = 1.0 if s[S.foot] == FOOT_BRAKE else 0.0
     w[LOG.spd_vehicle_mps] = x[X.spd_vehicle]
+    w[LOG.spd_vehicle_kph] = x[X.spd_vehicle] / KMH
     w[LOG.spd_engine_radps] = w_e
+    w[LOG.spd_engine_rpm] = w_e / RPM
     w[LOG.pwr_engine_w] = w[LOG.trq_engine_nm] * w_e
     w[LOG.pwr_accessory_w] = t_aux * w_e
     w[LOG.spd_turbine_radps] = x[X.spd_turbine]

@@ -241,6 +241,7 @@ class LOG(LogSlots):
     foot_on_brake = "/driver", "bool", "1 while the driver's foot is on the brake side of the hand-over", _I
     # engine
     spd_engine_radps = "/engine", "rad/s", "Crankshaft speed, rad/s"
+    spd_engine_rpm = "/engine", "rpm", "Crankshaft speed in rpm (spd_engine_radps for engineers' eyes)"
     trq_engine_nm = "/engine", "N·m", "Actual brake torque (after the lag), N·m"
     trq_command_nm = "/engine", "N·m", "Torque command of the throttle table and idle governor, N·m"
     trq_full_load_nm = "/engine", "N·m", "Full-load torque at the current speed, N·m"
@@ -264,6 +265,7 @@ class LOG(LogSlots):
     trq_gearbox_out_nm = "/gearbox", "N·m", "Gearbox output torque, N·m", {"json": "trq_out_nm"}
     # vehicle
     spd_vehicle_mps = "/vehicle", "m/s", "Vehicle speed, m/s", {"also": ("/engine",)}
+    spd_vehicle_kph = "/vehicle", "km/h", "Vehicle speed in km/h (spd_vehicle_mps for engineers' eyes)", {"also": ("/engine",)}
     acc_vehicle_mps2 = "/vehicle", "m/s²", "Acceleration, m/s²"
     acc_filtered_mps2 = "/vehicle", "m/s²", "Acceleration through a 4 Hz second-order filter (the driveline's first mode), m/s²"
     jerk_mps3 = "/vehicle", "m/s³", "Rate of change of the filtered acceleration, m/s³"

@@ -89,3 +89,16 @@ def test_log_time_is_simulated_by_default_and_wall_on_request(nycc_run, tmp_path
     r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--log-time", "wall", "--log-rate-hz", "1", "--out", str(tmp_path)])
     assert r.exit_code == 0
     assert first_ns(tmp_path / "hd16t-nycc-baseline_engine_speed.mcap") > 1.7e18  # after 2023, in ns
+
+
+def test_channels_carry_rate_and_units_and_rpm_kph_beside_si(nycc_run):
+    _, stem = nycc_run
+    with open(f"{stem}.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        chans = {c.topic: c for c in reader.get_summary().channels.values()}
+    eng = chans["/engine"].metadata
+    assert eng["rate_hz"] == "20" and json.loads(eng["units"])["spd_engine_rpm"] == "rpm"
+    assert json.loads(chans["/gearbox"].metadata["units"])["clutches.CL.pressure_pa"] == "Pa"
+    ts = pd.read_parquet(f"{stem}.timeseries.parquet")
+    assert np.allclose(ts["spd_engine_rpm"], ts["spd_engine_radps"] * 30 / np.pi)
+    assert np.allclose(ts["spd_vehicle_kph"], ts["spd_vehicle_mps"] * 3.6)
