@@ -10,4 +10,4 @@ The package is layered so that the physics knows nothing of files:
 * ``hdpt.api``    the Python API the CLI and the tests call.
 """
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
