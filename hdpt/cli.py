@@ -765,6 +765,30 @@ def _not_a_log(path, exc):
     return UsageError(f"{path}: cannot read: {why} (is it an hdpt run's .mcap log?)")
 
 
+@main.group("import")
+def import_group():
+    """Vehicles from other tools' files (hdpt import vecto JOB.vecto)."""
+
+
+@import_group.command("vecto")
+@click.argument("job", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", default=".", show_default=True, help="Project folder: writes vehicles/<name>.yaml and schedules/<name>_engine_speed.yaml.")
+@click.option("--name", help="Vehicle name (default: the job file's stem).")
+@click.option("--template", default="hd16t", show_default=True, help="Vehicle (stem or file) that supplies what VECTO does not describe.")
+def import_vecto_cmd(job, out_dir, name, template):
+    """A VECTO job (.vecto with its .vveh, .veng, .vgbx and tables) as an hdpt vehicle and schedule."""
+    from hdpt.vecto import import_vecto, write_imported
+
+    imp = import_vecto(job, template=template, name=name)
+    paths = write_imported(imp, out_dir)
+    click.echo(f"{imp.name}: from VECTO {job}; not in VECTO, or changed on the way (also in the file's provenance):")
+    for n in imp.notes:
+        click.echo(f"  - {n}")
+    for p in paths:
+        click.echo(f"wrote {p}")
+    click.echo(f"next: hdpt run {paths[0]}")
+
+
 @main.command()
 @click.option("--vehicle", help="Vehicle whose clutches the pressure panel shows (default: hd16t's five).")
 def layout(vehicle):

@@ -23,7 +23,8 @@ ALLOWED = {
     "can": set(),  # the J1939 messages: bytes and SI, nothing of the simulator
     "hil": {"api", "can", "compile", "config", "io", "plant", "sim", "summary"},  # hdpt hil / hdpt ecu over a CAN bus
     "project": {"config", "io"},  # hdpt init: a new project folder from the shipped data
-    "cli": {"api", "config", "hil", "io", "plant", "project", "study", "summary"},
+    "vecto": {"config", "io"},  # hdpt import vecto: VECTO's files as an hdpt vehicle
+    "cli": {"api", "config", "hil", "io", "plant", "project", "study", "summary", "vecto"},
     "__main__": {"cli"},
 }
 PURE = ("model", "sim")  # the physics and the kernel: nothing of files, YAML, MCAP, CAN or click
