@@ -400,7 +400,7 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
     write_schedule(d.schedule, out)
     ai = min(range(len(s.accelerations_mph_per_s)), key=lambda k: abs(s.accelerations_mph_per_s[k] - 1.0))
     pngs = [
-        plots.fuel_rate_by_gear(d.curves, ai, s.accelerations_mph_per_s, veh.name, pdir / f"{out.stem}.fuel_rate.png"),
+        plots.fuel_rate_by_gear(d.curves, ai, s.accelerations_mph_per_s, veh.name, pdir / f"{out.stem}.fuel_rate.png", alpha_deg=alpha),
         plots.shift_map(d.schedule, d.points, f"{veh.name}, α = {alpha:g}° ({s.method})", pdir / f"{out.stem}.shift_map.png"),
     ]
     click.echo(f"{veh.name}, α = {alpha:g}°, method {s.method}: crossing points (speed mph @ pedal %)")
@@ -430,7 +430,9 @@ def _print_table(headers, rows):
 @click.argument("vehicle", type=click.Path(dir_okay=False))
 @click.option("--cycles", "cycles_text", default="ftp75,us06,udds", show_default=True, help="Comma list of cycle stems or files.")
 @click.option("--alpha", "alpha_text", default="5:85:10", show_default=True, help="start:stop:step or a comma list, degrees.")
-@click.option("--out", "out_dir", default="studies/sweep", show_default=True, help="Output folder.")
+@click.option(
+    "--out", "out_dir", default="runs/sweep-alpha", show_default=True, help="Output folder (the committed studies/ are written with --out studies/sweep)."
+)
 @_study_options
 @_jobs_log
 def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations, hysteresis_mph, min_upshift_mph, jobs, scheduler, write_logs, stepping):
@@ -500,7 +502,13 @@ def sweep_alpha(vehicle, cycles_text, alpha_text, out_dir, method, accelerations
     help="alpha=…,schedule=… (a file, a shipped stem or derived)[,name=…]",
 )
 @click.option("--candidate", "candidate_texts", multiple=True, required=True, help="Like --baseline; repeat for more.")
-@click.option("--out", "out_dir", default="studies/compare", show_default=True, help="Output folder.")
+@click.option(
+    "--out",
+    "out_dir",
+    default="runs/compare-schedules",
+    show_default=True,
+    help="Output folder (the committed studies/ are written with --out studies/compare).",
+)
 @_study_options
 @_jobs_log
 def compare_schedules(
@@ -629,41 +637,31 @@ def batch(job_file, out_dir, jobs, scheduler, no_resume, as_json):
 
 
 @main.command()
-@click.argument("log", type=click.Path(exists=True, dir_okay=False))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to the log).")
-def plot(log, out_dir):
-    """Figures from a run's MCAP log: speed trace, fuel rate, operating points over BSFC, gear and slip."""
-    import stat as _stat
+@click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to the (first) log).")
+@click.option("--units", type=click.Choice(["mph", "kmh"]), help="Speed axes in mph or km/h (default: the unit the cycle file gave its speeds in).")
+def plot(logs, out_dir, units):
+    """Figures from a run's MCAP log (speed trace, fuel rate, operating points over BSFC, gear and slip); with
+    two or more logs, one overlay of them on simulated time."""
     from pathlib import Path
 
-    from hdpt.errors import UsageError
     from hdpt.io import plots
 
-    mode = os.stat(log).st_mode
-    if not _stat.S_ISREG(mode):
-        raise UsageError(f"{log}: cannot plot: not a regular file")
+    for log in logs:
+        _check_log_file(log)
+    out = Path(out_dir) if out_dir else Path(logs[0]).parent
     try:
-        paths = plots.plot_log(Path(log), Path(out_dir) if out_dir else Path(log).parent)
+        paths = plots.plot_log(Path(logs[0]), out, units) if len(logs) == 1 else [plots.plot_overlay([Path(p) for p in logs], out, units)]
     except KeyboardInterrupt:
         raise
+    except OSError as exc:
+        from hdpt.errors import OutputError
+
+        raise OutputError(f"cannot write the figures in {out}: {exc.strerror or exc}") from None
     except Exception as exc:  # not an MCAP file, or not an hdpt log; the file's bytes are not echoed
-        why = "not a valid MCAP file" if "magic" in str(exc) or not str(exc) else f"{type(exc).__name__}"
-        raise UsageError(f"{log}: cannot plot: {why} (is it an hdpt run's .mcap log?)") from None
+        raise _not_a_log(logs[0] if len(logs) == 1 else ", ".join(logs), exc, "plot") from None
     for p in paths:
         click.echo(f"wrote {p}")
-
-
-@main.command()
-@click.argument("folder", type=click.Path(file_okay=False))
-@click.option("--from", "template", default="hd16t", show_default=True, help="Vehicle to start from: a shipped stem (hd16t, citybus) or a file.")
-def init(folder, template):
-    """A new project FOLDER: the vehicle (renamed to the folder's name), its schedule, cycle and the schemas."""
-    from hdpt.project import init_project
-
-    p = init_project(folder, template=template)
-    for f in p.files:
-        click.echo(f"wrote {f}")
-    click.echo(f"next: cd {p.folder} && hdpt run {p.vehicle.relative_to(p.folder)}")
 
 
 @main.command()
@@ -758,11 +756,11 @@ def _check_log_file(path) -> None:
         raise UsageError(f"{path}: not a regular file")
 
 
-def _not_a_log(path, exc):
+def _not_a_log(path, exc, verb: str = "read"):
     from hdpt.errors import UsageError
 
     why = "not a valid MCAP file" if "magic" in str(exc) or not str(exc) else f"{type(exc).__name__}"
-    return UsageError(f"{path}: cannot read: {why} (is it an hdpt run's .mcap log?)")
+    return UsageError(f"{path}: cannot {verb}: {why} (is it an hdpt run's .mcap log?)")
 
 
 @main.group("import")

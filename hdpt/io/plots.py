@@ -6,7 +6,9 @@ with hdpt's own data.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -16,13 +18,15 @@ import numpy as np  # noqa: E402
 
 from hdpt.io import atomic  # noqa: E402
 from hdpt.io.tables import read_log  # noqa: E402
-from hdpt.units import mps_to_mph, per_h_to_per_s, per_s_to_per_h, radps_to_rpm, rpm_to_radps, w_to_kw  # noqa: E402
+from hdpt.units import mps_to_kmh, mps_to_mph, per_h_to_per_s, per_s_to_per_h, radps_to_rpm, rpm_to_radps, w_to_kw  # noqa: E402
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, tight: bool = True) -> Path:
+    """The figure as a PNG, atomically. ``tight=False`` for figures laid out as "constrained" (one drawing pass
+    instead of two: a 50 Hz log's figures are drawn in half the time)."""
     tmp = atomic.temp_path(path)
     try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        fig.savefig(tmp, dpi=110, bbox_inches="tight" if tight else None, format="png")
         atomic.commit(tmp, path)
     finally:
         plt.close(fig)
@@ -30,8 +34,10 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def fuel_rate_by_gear(curves, accel_index: int, accels, title: str, path: Path) -> Path:
+def fuel_rate_by_gear(curves, accel_index: int, accels, title: str, path: Path, alpha_deg: float | None = None) -> Path:
     """Figure 12: fuel rate against vehicle speed in each gear for one acceleration."""
+    if alpha_deg is not None:
+        title = f"{title}, α = {alpha_deg:g}°"
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for g in range(curves.fuel_kgph.shape[1]):
         ax.plot(curves.speed_mph, curves.fuel_kgph[accel_index, g], label=f"gear {g + 1}")
@@ -53,7 +59,7 @@ def shift_map(schedule, points: list[dict], title: str, path: Path) -> Path:
         if line.downshift_speed_mph:
             ax.plot(line.downshift_speed_mph, line.pedal_pct, "--", color=c, label=f"{line.from_gear + 1}→{line.from_gear} down")
         pts = [p for p in points if p["from_gear"] == line.from_gear]
-        ax.plot([p["speed_mph"] for p in pts], [p["pedal_pct"] for p in pts], "o", color=c)
+        ax.plot([p["speed_mph"] for p in pts], [p["pedal_pct"] for p in pts], "o", color=c, label=f"{line.from_gear}→{line.from_gear + 1} crossing points")
     ax.set_xlabel("vehicle speed (mph)")
     ax.set_ylabel("pedal (%)")
     ax.set_ylim(0, 100)
@@ -66,15 +72,16 @@ def shift_map(schedule, points: list[dict], title: str, path: Path) -> Path:
 def sweep_figure(sweep: dict, path: Path) -> Path:
     """Figure 17: fuel per cycle relative to the worst α, one panel per cycle."""
     names = list(sweep["cycles"])
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), squeeze=False)
-    for ax, name in zip(axes[0], names):
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), squeeze=False, layout="constrained")
+    for k, (ax, name) in enumerate(zip(axes[0], names)):
         c = sweep["cycles"][name]
         ax.plot(sweep["alpha_deg"], c["fuel_rel"], "o-")
         if c["best_alpha_deg"] is not None:
             ax.axvline(c["best_alpha_deg"], color="grey", ls=":", label=f"best α = {c['best_alpha_deg']:g}°")
         ax.set_title(name)
         ax.set_xlabel("throttle slope α (°)")
-        ax.set_ylabel("fuel / fuel at worst α")
+        if k == 0:  # one label for the row: the panels' labels would run into their neighbours
+            ax.set_ylabel("fuel / fuel at worst α")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"{sweep['vehicle']}: fuel against α, each α with its derived schedule")
@@ -104,36 +111,74 @@ def compare_figure(cmp: dict, path: Path) -> Path:
 # ----------------------------------------------------------------------------- hdpt plot LOG.mcap
 
 
-def plot_log(path: Path, out_dir: Path) -> list[Path]:
-    """Figures 15, 16 and 2 and a gear/slip timeline from one run's MCAP log."""
+def _to_mph(v) -> np.ndarray:
+    return mps_to_mph(np.asarray(v, float))
+
+
+def _to_kmh(v) -> np.ndarray:
+    return mps_to_kmh(np.asarray(v, float))
+
+
+SPEED_UNITS: dict[str, tuple[str, Callable[[Any], np.ndarray]]] = {"mph": ("mph", _to_mph), "kmh": ("km/h", _to_kmh)}
+
+
+def speed_unit_of(cycle_doc: dict | None) -> str:
+    """The unit the cycle file gave its speeds in (mph or km/h; m/s is shown as km/h, the unit engineers read)."""
+    if cycle_doc and cycle_doc.get("speed_mph") is not None:
+        return "mph"
+    return "kmh"
+
+
+def _envelope(t: np.ndarray, y: np.ndarray, bins: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """At most 2 × ``bins`` points that draw like all of them: each bin's minimum and maximum, in time order
+    (a 50 Hz FTP-75 log has 94,000 rows; a 10-inch figure has about 1,100 pixel columns)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if len(t) <= 2 * bins:
+        return t, y
+    edges = np.linspace(0, len(t), bins + 1).astype(int)
+    lo = np.minimum.reduceat(y, edges[:-1])
+    hi = np.maximum.reduceat(y, edges[:-1])
+    tb = t[edges[:-1]]
+    te = t[np.minimum(edges[1:], len(t)) - 1]
+    return np.column_stack([tb, te]).ravel(), np.column_stack([lo, hi]).ravel()
+
+
+def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
+    """Figures 15, 16 and 2 and a gear/slip timeline from one run's MCAP log. ``units``: mph or kmh for the
+    speed axes (default: the cycle file's unit)."""
     cols, att = read_log(path)
     stem = Path(path).stem
     out_dir.mkdir(parents=True, exist_ok=True)
     d, e, v, f, g = (cols[t] for t in ("/driver", "/engine", "/vehicle", "/fuel", "/gearbox"))
     if not len(v.get("t_s", [])):
         raise ValueError(f"{path}: no /vehicle messages — is this an hdpt log?")
+    unit, conv = SPEED_UNITS[units or speed_unit_of(att.get("cycle.json"))]
+    alpha = att.get("vehicle.json", {}).get("engine_controller", {}).get("alpha_deg")
+    tag = f"{stem}" + (f", α = {alpha:g}°" if isinstance(alpha, int | float) else "")
     written = []
     # Figure 15: target and simulated speed
-    fig, ax = plt.subplots(figsize=(10, 3.8))
-    ax.plot(d["t_s"], mps_to_mph(d["spd_target_mps"]), label="target", lw=1)
-    ax.plot(v["t_s"], mps_to_mph(v["spd_vehicle_mps"]), label="simulated", lw=1)
+    fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
+    ax.plot(*_envelope(d["t_s"], conv(d["spd_target_mps"])), label="target", lw=1)
+    ax.plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), label="simulated", lw=1)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("speed (mph)")
-    ax.set_title(f"{stem}: target and simulated speed")
+    ax.set_ylabel(f"speed ({unit})")
+    ax.set_title(f"{tag}: target and simulated speed")
     ax.grid(alpha=0.3)
     ax.legend()
-    written.append(_save(fig, out_dir / f"{stem}.speed.png"))
+    written.append(_save(fig, out_dir / f"{stem}.speed.png", tight=False))
     # Figure 16: fuel rate over time
-    fig, ax = plt.subplots(figsize=(10, 3.8))
-    ax.plot(f["t_s"], per_s_to_per_h(f["fuel_rate_kgps"]), lw=0.8)
+    fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
+    ax.plot(*_envelope(f["t_s"], per_s_to_per_h(f["fuel_rate_kgps"])), lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fuel rate (kg/h)")
-    ax.set_title(f"{stem}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total")
+    ax.set_title(f"{tag}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total")
     ax.grid(alpha=0.3)
-    written.append(_save(fig, out_dir / f"{stem}.fuel_rate.png"))
-    # Figure 2: operating points over BSFC contours
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    written.append(_save(fig, out_dir / f"{stem}.fuel_rate.png", tight=False))
+    # Figure 2: operating points over BSFC, filled contours with a colour bar
+    fig, ax = plt.subplots(figsize=(8, 5), layout="constrained")
     eng = att.get("vehicle.json", {}).get("engine")
+    rpm = radps_to_rpm(e["spd_engine_radps"])
+    trq = np.asarray(e["trq_engine_nm"], float)
     if eng:
         fm = eng["fuel_map"]
         n = np.asarray(fm["speed_rpm"], float)
@@ -148,31 +193,66 @@ def plot_log(path: Path, out_dir: Path) -> list[Path]:
             bsfc = per_s_to_per_h(q) / w_to_kw(rpm_to_radps(nn) * tt)
         fl_n = np.asarray(eng["full_load"]["speed_rpm"])
         fl_t = np.asarray(eng["full_load"]["torque_nm"])
-        bsfc = np.where((tt > 0) & (tt <= np.interp(nn, fl_n, fl_t) * 1.02), bsfc, np.nan)
-        levels = [190, 195, 200, 205, 210, 220, 230, 250, 280, 320, 400]
-        cs = ax.contour(nn, tt, bsfc, levels=levels, colors="grey", linewidths=0.8)
-        ax.clabel(cs, fontsize=7, fmt="%d")
+        bsfc = np.where((tt > 0.05 * fl_t.max()) & (tt <= np.interp(nn, fl_n, fl_t) * 1.02), bsfc, np.nan)
+        levels = [185, 190, 195, 200, 205, 210, 220, 230, 250, 280, 320, 400]
+        cf = ax.contourf(nn, tt, bsfc, levels=levels, cmap="viridis_r", extend="max", alpha=0.85)
+        fig.colorbar(cf, ax=ax, label="BSFC (g/kWh)")
         ax.plot(fl_n, fl_t, "k-", lw=1.2, label="full load")
-        ax.set_ylim(min(-300.0, float(np.min(e["trq_engine_nm"])) * 1.1), float(np.max(fl_t)) * 1.08)
-    rpm = radps_to_rpm(e["spd_engine_radps"])
-    ax.plot(rpm, e["trq_engine_nm"], ".", ms=1.5, alpha=0.3, label="operating points")
+        ax.set_ylim(min(-300.0, float(np.min(trq)) * 1.1), float(np.max(fl_t)) * 1.08)
+    # one dot per occupied 5 rpm × 5 N·m cell: the same picture as every row, at a fraction of the drawing
+    cells = np.unique(np.column_stack([np.round(rpm / 5.0), np.round(trq / 5.0)]), axis=0) * 5.0
+    ax.plot(cells[:, 0], cells[:, 1], ".", ms=1.5, color="crimson", alpha=0.5, label="operating points")
     ax.set_xlabel("engine speed (rpm)")
     ax.set_ylabel("engine torque (N·m)")
-    ax.set_title(f"{stem}: operating points over BSFC (g/kWh)")
+    ax.set_title(f"{tag}: operating points over BSFC")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
-    written.append(_save(fig, out_dir / f"{stem}.operating_points.png"))
+    written.append(_save(fig, out_dir / f"{stem}.operating_points.png", tight=False))
     # gear and clutch slip timeline
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    a1.step(g["t_s"], g["gear"], where="post", label="gear")
-    a1.step(g["t_s"], g["gear_target"], where="post", ls=":", label="target gear")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True, layout="constrained")
+    gt, gg = np.asarray(g["t_s"]), np.asarray(g["gear"])
+    change = np.flatnonzero(np.diff(gg) != 0) + 1  # a step plot needs only the rows where the gear changes
+    keep = np.unique(np.concatenate([[0], change, [len(gg) - 1]]))
+    a1.step(gt[keep], gg[keep], where="post", label="gear")
+    tg = np.asarray(g["gear_target"])
+    ct = np.unique(np.concatenate([[0], np.flatnonzero(np.diff(tg) != 0) + 1, [len(tg) - 1]]))
+    a1.step(gt[ct], tg[ct], where="post", ls=":", label="target gear")
     a1.set_ylabel("gear")
     a1.legend(fontsize=8)
     a1.grid(alpha=0.3)
-    a2.plot(g["t_s"], radps_to_rpm(np.abs(g["spd_slip_radps"])), lw=0.8)
+    a2.plot(*_envelope(gt, radps_to_rpm(np.abs(g["spd_slip_radps"]))), lw=0.8)
     a2.set_ylabel("clutch slip (rpm)")
     a2.set_xlabel("time (s)")
     a2.grid(alpha=0.3)
-    a1.set_title(f"{stem}: gear and on-coming clutch slip")
-    written.append(_save(fig, out_dir / f"{stem}.gear_slip.png"))
+    a1.set_title(f"{tag}: gear and on-coming clutch slip")
+    written.append(_save(fig, out_dir / f"{stem}.gear_slip.png", tight=False))
     return written
+
+
+def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> Path:
+    """Several runs' logs on one figure, on simulated time: speed (with the first run's target), engine speed,
+    gear and fuel used. Written as ``<first stem>.vs.<second stem>….overlay.png``."""
+    runs = []
+    for p in paths:
+        cols, att = read_log(p)
+        if not len(cols["/vehicle"].get("t_s", [])):
+            raise ValueError(f"{p}: no /vehicle messages — is this an hdpt log?")
+        runs.append((Path(p).stem, cols, att))
+    unit, conv = SPEED_UNITS[units or speed_unit_of(runs[0][2].get("cycle.json"))]
+    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True, layout="constrained")
+    d0 = runs[0][1]["/driver"]
+    axes[0].plot(*_envelope(d0["t_s"], conv(d0["spd_target_mps"])), color="black", lw=0.8, ls=":", label=f"target ({runs[0][0]})")
+    for stem, cols, _ in runs:
+        v, e, g, f = cols["/vehicle"], cols["/engine"], cols["/gearbox"], cols["/fuel"]
+        axes[0].plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), lw=0.9, label=stem)
+        axes[1].plot(*_envelope(e["t_s"], radps_to_rpm(e["spd_engine_radps"])), lw=0.7, label=stem)
+        axes[2].step(g["t_s"], g["gear"], where="post", lw=0.9, label=stem)
+        axes[3].plot(*_envelope(f["t_s"], f["fuel_kg"]), lw=1.0, label=f"{stem}: {f['fuel_kg'][-1]:.3f} kg")
+    for ax, lab in zip(axes, (f"speed ({unit})", "engine speed (rpm)", "gear", "fuel used (kg)")):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    axes[-1].set_xlabel("simulated time (s)")
+    axes[0].set_title(" vs ".join(r[0] for r in runs))
+    name = ".vs.".join(r[0] for r in runs)[:200]
+    return _save(fig, out_dir / f"{name}.overlay.png", tight=False)

@@ -155,6 +155,12 @@ def test_plot_command_writes_four_figures(tmp_path):
     assert r.exit_code == 0, r.output
     names = sorted(p.name.split(".", 1)[1] for p in (tmp_path / "png").iterdir())
     assert names == ["fuel_rate.png", "gear_slip.png", "operating_points.png", "speed.png"]
+    # two logs: one overlay on simulated time
+    other = run(load_inputs(HD16T, cycle=SHORT), alpha_deg=65, out_dir=tmp_path)
+    r = CliRunner().invoke(main, ["plot", str(out.mcap_path), str(other.mcap_path), "--out", str(tmp_path / "ov"), "--units", "mph"])
+    assert r.exit_code == 0, r.output
+    (png,) = (tmp_path / "ov").iterdir()
+    assert png.name.endswith(".overlay.png") and "-a65" in png.name and png.stat().st_size > 20_000
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file")
     r = CliRunner().invoke(main, ["plot", str(bad)])
