@@ -374,7 +374,7 @@ def _jobs_log(f):
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False), help="Folder for the PNGs (default: next to --output).")
 @_study_options
 def derive_schedule(vehicle, alpha_text, output, plots_dir, method, accelerations, hysteresis_mph, min_upshift_mph):
-    """Derive the fuel-optimal speed–throttle schedule for one α (MODEL.md §9)."""
+    """Derive the fuel-optimal speed–throttle schedule for one α (docs/model.md §9)."""
     from pathlib import Path
 
     from hdpt.api import file_sha256
@@ -662,6 +662,19 @@ def plot(logs, out_dir, units):
         raise _not_a_log(logs[0] if len(logs) == 1 else ", ".join(logs), exc, "plot") from None
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+@main.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+@click.option("--from", "template", default="hd16t", show_default=True, help="Vehicle to start from: a shipped stem (hd16t, citybus) or a file.")
+def init(folder, template):
+    """A new project FOLDER: the vehicle (renamed to the folder's name), its schedule, cycle and the schemas."""
+    from hdpt.project import init_project
+
+    p = init_project(folder, template=template)
+    for f in p.files:
+        click.echo(f"wrote {f}")
+    click.echo(f"next: cd {p.folder} && hdpt run {p.vehicle.relative_to(p.folder)}")
 
 
 @main.command()

@@ -105,7 +105,7 @@ def controller_params(v: Vehicle) -> ControllerParams:
 
 
 def converter_capacity_nms2(tc) -> np.ndarray:
-    """C(i) in N·m/(rad/s)² from any of the three capacity forms (MODEL.md §4)."""
+    """C(i) in N·m/(rad/s)² from any of the three capacity forms (docs/model.md §4)."""
     if tc.capacity_form == "reference_torque":
         w_ref = tc.reference_speed_rpm * RPM
         return np.asarray(tc.input_torque_at_reference_nm) / w_ref**2
@@ -298,7 +298,7 @@ def trace_envelope(t_s: np.ndarray, v_mps: np.ndarray):
 
 
 def check_brakes(vehicle: Vehicle, cycle: Cycle, vehicle_file: str = "") -> None:
-    """The service brake must hold the vehicle at rest on the cycle's steepest grade (MODEL.md §6)."""
+    """The service brake must hold the vehicle at rest on the cycle's steepest grade (docs/model.md §6)."""
     gr = np.asarray(cycle.grade_si())
     if gr.size == 0:
         return

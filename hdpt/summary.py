@@ -1,4 +1,4 @@
-"""Per-run results of MODEL.md §10: fuel, distance, tracking, shifts and the energy audit."""
+"""Per-run results of docs/model.md §10: fuel, distance, tracking, shifts and the energy audit."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def shift_records(events: np.ndarray) -> list[dict]:
 
 
 def shift_quality(recs: list[dict]) -> dict:
-    """Counts and percentiles (p50, p95, max) of each shift metric per shift type (MODEL.md §8)."""
+    """Counts and percentiles (p50, p95, max) of each shift metric per shift type (docs/model.md §8)."""
     out: dict = {}
     for kind in K.SHIFT_TYPE_NAMES:
         rs = [r for r in recs if r["type"] == kind]

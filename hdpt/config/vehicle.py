@@ -43,7 +43,7 @@ class SpeedTorqueCurve(CsvBacked):
 
 
 class TimeConstantCurve(CsvBacked):
-    """First-order torque lag time constant over engine speed (MODEL.md eq 29)."""
+    """First-order torque lag time constant over engine speed (docs/model.md, eq 29)."""
 
     csv: str | None = Field(None, description="CSV file with columns speed_rpm, time_constant_s")
     source: str = Field("", description="Where the numbers come from")
@@ -156,7 +156,7 @@ class AccessoryLoad(Spec):
 
 
 class Engine(Spec):
-    """Diesel engine: torque curves, fuel map, inertia, torque lag (MODEL.md §2)."""
+    """Diesel engine: torque curves, fuel map, inertia, torque lag (docs/model.md §2)."""
 
     source: str = Field("", description="Provenance of the engine data")
     idle_speed_rpm: float = Field(..., gt=200, lt=1500, description="Idle speed, rpm")
@@ -205,7 +205,7 @@ class Engine(Spec):
 
 
 class IdleGovernor(Spec):
-    """PI on (idle − speed) that adds torque so small α cannot stall the engine (MODEL.md §2)."""
+    """PI on (idle − speed) that adds torque so small α cannot stall the engine (docs/model.md §2)."""
 
     kp_nm_per_rpm: float = Field(10.0, ge=0, description="Proportional gain, N·m per rpm below idle")
     ki_nm_per_rpm_s: float = Field(30.0, ge=0, description="Integral gain, N·m per (rpm·s)")
@@ -213,7 +213,7 @@ class IdleGovernor(Spec):
 
 
 class EngineController(Spec):
-    """Throttle table with slope angle α (MODEL.md §3, eq 25–28) and idle governor."""
+    """Throttle table with slope angle α (docs/model.md §3, eq 25–28) and idle governor."""
 
     alpha_deg: float = Field(..., gt=0, lt=90, description="Throttle slope angle α, degrees (0 < α < 90)")
     alpha_scale_nm_per_rpm: float = Field(1.0, gt=0, description="tan α is read in N·m per rpm times this scale (fixes the plot axes' aspect)")
@@ -253,7 +253,7 @@ class Lockup(Spec):
 
 
 class TorqueConverter(CsvBacked):
-    """Torque converter curve over speed ratio i = ω_t/ω_p (MODEL.md §4, eq 2–6).
+    """Torque converter curve over speed ratio i = ω_t/ω_p (docs/model.md §4, eq 2–6).
 
     Capacity in one of three forms, chosen by ``capacity_form``:
     ``reference_torque`` (pump torque at ``reference_speed_rpm``, VECTO style, negative for i > 1),
@@ -352,7 +352,7 @@ MIN_PISTON_DAMPING_RATIO = 10.0  # below this the piston's mass matters and the 
 
 
 class Clutch(Spec):
-    """A wet multi-plate clutch with its hydraulic piston (MODEL.md eq 8–13)."""
+    """A wet multi-plate clutch with its hydraulic piston (docs/model.md, eq 8–13)."""
 
     piston_area_m2: float = Field(..., gt=0, lt=1, description="Piston area A_P, m²")
     piston_mass_kg: float = Field(..., gt=0, lt=100, description="Piston mass m_P, kg (only checked: the flow-limited piston must be over-damped)")
@@ -395,7 +395,7 @@ class Gear(Spec):
 
 
 class ShiftTiming(Spec):
-    """Timing and lock detection of a shift (MODEL.md §5)."""
+    """Timing and lock detection of a shift (docs/model.md §5)."""
 
     apply_delay_s: float = Field(0.05, ge=0, le=2, description="Valve delay between off-going release and on-coming fill, s")
     lock_slip_rpm: float = Field(8.0, gt=0, le=100, description="Lock threshold δ on clutch slip, rpm")
@@ -411,7 +411,7 @@ SHIFT_TYPES = ("power_on_upshift", "coast_upshift", "power_on_downshift", "coast
 
 
 class ShiftProfiles(Spec):
-    """On-coming clutch apply pressure for each shift type (MODEL.md §8): time since the fill command → bar."""
+    """On-coming clutch apply pressure for each shift type (docs/model.md §8): time since the fill command → bar."""
 
     power_on_upshift: PressureProfile = Field(..., description="Upshift with the accelerator pressed: the clutch pulls the engine down")
     coast_upshift: PressureProfile = Field(..., description="Upshift with the accelerator released")
@@ -474,7 +474,7 @@ class FinalDrive(Spec):
 
 
 class Body(Spec):
-    """Longitudinal vehicle (MODEL.md §6)."""
+    """Longitudinal vehicle (docs/model.md §6)."""
 
     source: str = Field("", description="Provenance")
     mass_kg: float = Field(..., gt=500, lt=100000, description="Vehicle test mass, kg")
@@ -511,7 +511,7 @@ class PedalPI(Spec):
 
 
 class Driver(Spec):
-    """PI driver with anti-windup on both pedals (MODEL.md §7)."""
+    """PI driver with anti-windup on both pedals (docs/model.md §7)."""
 
     throttle: PedalPI = Field(..., description="Accelerator pedal PI")
     brake: PedalPI = Field(..., description="Brake pedal PI")

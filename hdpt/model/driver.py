@@ -1,4 +1,4 @@
-"""Driver: one PI speed demand split into accelerator and brake without chatter (MODEL.md §7, eq 24).
+"""Driver: one PI speed demand split into accelerator and brake without chatter (docs/model.md §7, eq 24).
 
 The demand u = K_p·e + I + feed-forward is one continuous signal in pedal fractions: u > 0 asks
 for traction, u < 0 for braking. The foot rests on one pedal at a time; it moves to the brake

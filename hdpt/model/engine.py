@@ -1,4 +1,4 @@
-"""Diesel engine: full-load and motoring curves, torque lag, fuel map (MODEL.md §2)."""
+"""Diesel engine: full-load and motoring curves, torque lag, fuel map (docs/model.md §2)."""
 
 from collections import namedtuple
 

@@ -13,7 +13,7 @@ from hdpt._jit import compiled
 CL_AREA, CL_DAMP, CL_SPRING, CL_PRELOAD, CL_STROKE, CL_TRQ_PER_CLAMP, CL_RATIO_IN, CL_DECAY = range(8)
 CL_COLS = 8
 
-# shift types (MODEL.md §8): each has its own on-coming apply profile
+# shift types (docs/model.md §8): each has its own on-coming apply profile
 ST_POWER_ON_UP, ST_COAST_UP, ST_POWER_ON_DOWN, ST_COAST_DOWN = range(4)
 N_SHIFT_TYPES = 4
 SHIFT_TYPE_NAMES = ("power_on_upshift", "coast_upshift", "power_on_downshift", "coast_downshift")  # by ST_*
@@ -57,7 +57,7 @@ def profile_pressure(prof_t, prof_p, prof_len, c, t_since_s):
 
 @compiled
 def piston_step(cl, c, pressure_pa, pos_m):
-    """Flow-limited piston (MODEL.md §5) over one step, exactly, between the stops 0 and stroke.
+    """Flow-limited piston (docs/model.md §5) over one step, exactly, between the stops 0 and stroke.
 
     With m_P/B_O of microseconds the piston is the over-damped limit of eq 10,
     B_O·ẋ = P·A − (F_0 + k·x): first order towards x_eq = (P·A − F_0)/k with time constant B_O/k,

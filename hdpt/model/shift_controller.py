@@ -52,7 +52,7 @@ def line_speed(pedal_axis, speeds, row, n, pedal):
 
 @inlined
 def can_hold(p, fl_axis, fl_trq, ratio_next, eff_next, wheel_factor, spd_in_next_radps, frc_road_n):
-    """Grade logic (MODEL.md §8): can the next gear hold the present speed?
+    """Grade logic (docs/model.md §8): can the next gear hold the present speed?
 
     Its full-load tractive force at the input speed it would have (converter near coupling, so the
     engine turns at about the turbine speed) must exceed the present road load (grade + rolling +

@@ -1,4 +1,4 @@
-"""Hydrodynamic torque converter (MODEL.md §4, eq 2–6) and optional lock-up clutch."""
+"""Hydrodynamic torque converter (docs/model.md §4, eq 2–6) and optional lock-up clutch."""
 
 from collections import namedtuple
 

@@ -1,4 +1,4 @@
-"""Longitudinal vehicle: grade, rolling, aero, brakes, and no backward creep (MODEL.md §6)."""
+"""Longitudinal vehicle: grade, rolling, aero, brakes, and no backward creep (docs/model.md §6)."""
 
 from collections import namedtuple
 

@@ -263,7 +263,7 @@ def phase_engine_control(P, x, s, w, dt, coarse):
     else:
         t_cmd, t_gov, x[X.int_governor] = torque_command(P.ctl, x[X.pedal_throttle], w_e, t_full, t_mot, x[X.int_governor], dt)
     # eq 29's lag models boost build-up; the idle governor's small torque needs no boost, so it
-    # acts at once [extension, MODEL.md §2]: the actual torque never falls below it
+    # acts at once [extension, docs/model.md §2]: the actual torque never falls below it
     t_e = x[X.trq_engine]
     if coarse and (t_cmd > t_e or eng.lag_on_decrease == 1):
         r = tau / dt

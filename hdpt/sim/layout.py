@@ -212,7 +212,7 @@ class A(Slots):
     brake_toggles = "count", "brake pressed or released"
 
 
-# per-step sign check of every dissipative term (MODEL.md §10); after A: a block of counts of
+# per-step sign check of every dissipative term (docs/model.md §10); after A: a block of counts of
 # negative steps, then a block of the most negative powers, then the time in each gear
 LOSS_TERMS = ("converter", "clutch_slip", "gearbox", "final_drive", "brake", "rolling", "accessory")
 LS_CONV, LS_CLUTCH, LS_GEAR, LS_FINAL, LS_BRAKE, LS_ROLL, LS_AUX = range(len(LOSS_TERMS))

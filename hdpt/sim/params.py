@@ -59,7 +59,7 @@ class StepLimit:
 
 
 def step_limits(P: SimParams) -> list[StepLimit]:
-    """Largest stable explicit step of each fast mode (MODEL.md §11).
+    """Largest stable explicit step of each fast mode (docs/model.md §11).
 
     The clutch pistons are integrated exactly (flow-limited, first order), so they set no limit.
     """

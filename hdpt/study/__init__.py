@@ -1,1 +1,1 @@
-"""The paper's studies (MODEL.md §9): derive a fuel-optimal schedule, sweep α, compare schedules."""
+"""The paper's studies (docs/model.md §9): derive a fuel-optimal schedule, sweep α, compare schedules."""

@@ -1,4 +1,4 @@
-"""Derive the fuel-optimal speed–throttle schedule for one α (MODEL.md §9, the paper's §4).
+"""Derive the fuel-optimal speed–throttle schedule for one α (docs/model.md §9, the paper's §4).
 
 1. For each acceleration a and each gear, drive a ramp v(t) = a·t in that gear alone
    (``dynamic``: the full simulation; ``quasi_static``: steady operating points) and record the
@@ -257,7 +257,7 @@ def build_schedule(vehicle: Vehicle, alpha_deg: float, curves: RampCurves, s: De
         schema_version=1,
         name=f"{vehicle.name}_derived_a{alpha_deg:g}",
         description=f"Fuel-optimal speed–throttle schedule for {vehicle.name} at α = {alpha_deg:g}°, derived by hdpt ({s.method}).",
-        source=f"hdpt {__version__} derive-schedule ({s.method}), MODEL.md §9",
+        source=f"hdpt {__version__} derive-schedule ({s.method}), docs/model.md §9",
         kind="speed_throttle",
         min_time_in_gear_s=s.min_time_in_gear_s,
         min_upshift_speed_mph=s.min_upshift_speed_mph,

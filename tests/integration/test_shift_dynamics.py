@@ -93,7 +93,7 @@ def test_every_piston_fills_and_returns_over_many_steps(ftp):
             if x[j] <= 0.0 and np.all(p[i : j + 1] == 0):
                 returns.append(t[j] - t[i])
     assert len(fills) >= 100 and len(returns) >= 100
-    assert min(fills) >= 0.1 and max(fills) <= 0.3  # MODEL.md §5: a heavy-duty AT fills in 0.1–0.3 s
+    assert min(fills) >= 0.1 and max(fills) <= 0.3  # docs/model.md §5: a heavy-duty AT fills in 0.1–0.3 s
     assert min(returns) >= 0.1 and max(returns) <= 0.3
 
 

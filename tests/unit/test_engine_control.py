@@ -1,4 +1,4 @@
-"""Throttle table with slope angle α (MODEL.md eq 25–28), checked against hand-computed values."""
+"""Throttle table with slope angle α (docs/model.md, eq 25–28), checked against hand-computed values."""
 
 import math
 
