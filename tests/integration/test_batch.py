@@ -167,3 +167,19 @@ def test_shipped_stems_work_from_any_folder_and_every_data_file_is_packaged(else
     assert len(files) >= 25
     unpackaged = [f for f in files if not any(f.match(pat) for pat in patterns)]
     assert not unpackaged, f"package-data in pyproject.toml misses {unpackaged}"
+
+
+@pytest.mark.slow
+def test_compare_schedules_on_dask_equals_the_local_pool(dask2):
+    """The paper's studies run on the same engine as batches (--scheduler)."""
+    from hdpt.study import runner
+    from hdpt.study.derive import DeriveSettings
+    from tests.conftest import HD16T
+
+    veh = runner.load_vehicle(HD16T)
+    cycles = runner.resolve_cycles("nycc,us06", HD16T)
+    base = runner.parse_config("alpha=40,schedule=baseline_engine_speed", veh, HD16T)
+    cand = [runner.parse_config("alpha=65,schedule=hd16t_speed_throttle", veh, HD16T)]
+    local = runner.compare(HD16T, cycles, base, cand, DeriveSettings(), engine=LocalEngine(1))
+    dist = runner.compare(HD16T, cycles, base, cand, DeriveSettings(), engine=dask2)
+    assert local == dist and len(dist["rows"]) == 2
