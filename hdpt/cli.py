@@ -645,11 +645,12 @@ def plot(logs, out_dir, units):
     two or more logs, one overlay of them on simulated time."""
     from pathlib import Path
 
-    from hdpt.io import plots
+    from hdpt.io import atomic, plots
 
     for log in logs:
         _check_log_file(log)
     out = Path(out_dir) if out_dir else Path(logs[0]).parent
+    atomic.check_writable(out)  # created (and checked) before the logs are read
     try:
         paths = plots.plot_log(Path(logs[0]), out, units) if len(logs) == 1 else [plots.plot_overlay([Path(p) for p in logs], out, units)]
     except KeyboardInterrupt:

@@ -2,8 +2,9 @@
 
 Built with foxglove-sdk's layout types, so the file follows the schema Foxglove reads. Panels: the
 speed trace (target and actual, km/h), engine speed against vehicle speed (the XY operating-point
-plot: each gear a line), gear, target gear and on-coming clutch slip, the clutch pressures, fuel
-rate and fuel used, and the ``/events`` log (shifts with their quality, lock-up, faults).
+plot: each gear a line), gear, target gear and lock-up, on-coming clutch slip, the clutch pressures,
+fuel rate, fuel used, and the ``/events`` log (shifts with their quality, lock-up, faults); one
+quantity per panel, so no scale flattens another.
 """
 
 from __future__ import annotations
@@ -45,15 +46,18 @@ def layout_json(clutches: Sequence[str] = ("CL", "CH", "CR", "C1", "C2")) -> str
             ),
         )
     )
-    gear = plot(
-        "gear and slip",
-        [("/gearbox.gear", "gear"), ("/gearbox.gear_target", "target gear"), ("/gearbox.spd_slip_radps", "slip rad/s"), ("/converter.lockup", "lock-up")],
-        "gear / rad/s",
-    )
+    # one quantity (one scale) per panel: a gear number beside a slip in rad/s, or kg/s beside kg, would flatten one of them
+    gear = plot("gear", [("/gearbox.gear", "gear"), ("/gearbox.gear_target", "target gear"), ("/converter.lockup", "lock-up (0/1)")], "gear")
+    slip = plot("on-coming clutch slip", [("/gearbox.spd_slip_radps", "slip rad/s")], "rad/s")
     pressures = plot("clutch pressures", [(f"/gearbox.clutches.{c}.pressure_pa", f"{c} Pa") for c in clutches], "Pa")
-    fuel = plot("fuel", [("/fuel.fuel_rate_kgps", "rate kg/s"), ("/fuel.fuel_kg", "used kg")], "kg/s, kg")
-    engine = plot("engine", [("/engine.spd_engine_rpm", "rpm"), ("/engine.trq_engine_nm", "torque N·m"), ("/engine.trq_command_nm", "command N·m")], "rpm, N·m")
+    fuel = plot("fuel rate", [("/fuel.fuel_rate_kgps", "rate kg/s")], "kg/s")
+    fuel_used = plot("fuel used", [("/fuel.fuel_kg", "used kg")], "kg")
+    engine = plot(
+        "engine torque",
+        [("/engine.trq_engine_nm", "actual N·m"), ("/engine.trq_command_nm", "command N·m"), ("/engine.trq_full_load_nm", "full load N·m")],
+        "N·m",
+    )
     events = fl.SplitItem(content=fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render="/events", show_level=True, show_name=True)))
-    left = fl.SplitItem(proportion=3, content=fl.SplitContainer(direction="column", items=[speed, speed_kph, gear, pressures]))
-    right = fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[xy, engine, fuel, events]))
+    left = fl.SplitItem(proportion=3, content=fl.SplitContainer(direction="column", items=[speed, speed_kph, gear, slip, pressures]))
+    right = fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[xy, engine, fuel, fuel_used, events]))
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[left, right])).to_json()

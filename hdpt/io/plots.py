@@ -6,6 +6,7 @@ with hdpt's own data.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from hdpt.io import atomic  # noqa: E402
 from hdpt.io.tables import read_log  # noqa: E402
@@ -155,6 +157,8 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     unit, conv = SPEED_UNITS[units or speed_unit_of(att.get("cycle.json"))]
     alpha = att.get("vehicle.json", {}).get("engine_controller", {}).get("alpha_deg")
     tag = f"{stem}" + (f", α = {alpha:g}°" if isinstance(alpha, int | float) else "")
+    if len(tag) > 60:  # a long run name: its own line above the figure's subject
+        tag = "\n".join(textwrap.wrap(tag, 90)) + "\n"
     written = []
     # Figure 15: target and simulated speed
     fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
@@ -193,8 +197,10 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
             bsfc = per_s_to_per_h(q) / w_to_kw(rpm_to_radps(nn) * tt)
         fl_n = np.asarray(eng["full_load"]["speed_rpm"])
         fl_t = np.asarray(eng["full_load"]["torque_nm"])
-        bsfc = np.where((tt > 0.05 * fl_t.max()) & (tt <= np.interp(nn, fl_n, fl_t) * 1.02), bsfc, np.nan)
-        levels = [185, 190, 195, 200, 205, 210, 220, 230, 250, 280, 320, 400]
+        bsfc = np.where((tt > 0) & (tt <= np.interp(nn, fl_n, fl_t) * 1.02), bsfc, np.nan)
+        best = float(np.nanmin(bsfc)) if np.isfinite(bsfc).any() else 185.0
+        low = 5.0 * np.floor(best / 5.0)  # the first level at or below the map's best point: no hole at the sweet spot
+        levels = [low + d for d in (0, 5, 10, 15, 20, 25, 35, 45, 65, 95, 135, 215)]
         cf = ax.contourf(nn, tt, bsfc, levels=levels, cmap="viridis_r", extend="max", alpha=0.85)
         fig.colorbar(cf, ax=ax, label="BSFC (g/kWh)")
         ax.plot(fl_n, fl_t, "k-", lw=1.2, label="full load")
@@ -218,6 +224,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ct = np.unique(np.concatenate([[0], np.flatnonzero(np.diff(tg) != 0) + 1, [len(tg) - 1]]))
     a1.step(gt[ct], tg[ct], where="post", ls=":", label="target gear")
     a1.set_ylabel("gear")
+    a1.yaxis.set_major_locator(MaxNLocator(integer=True))
     a1.legend(fontsize=8)
     a1.grid(alpha=0.3)
     a2.plot(*_envelope(gt, radps_to_rpm(np.abs(g["spd_slip_radps"]))), lw=0.8)
@@ -251,8 +258,11 @@ def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> 
     for ax, lab in zip(axes, (f"speed ({unit})", "engine speed (rpm)", "gear", "fuel used (kg)")):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper left")
+    axes[2].yaxis.set_major_locator(MaxNLocator(integer=True))
+    # the legends beside the panels, not over the data: one for the runs, one for the fuel totals
+    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[3].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1].set_xlabel("simulated time (s)")
-    axes[0].set_title(" vs ".join(r[0] for r in runs))
+    axes[0].set_title("\n".join(textwrap.wrap(" vs ".join(r[0] for r in runs), 110)), fontsize=9)
     name = ".vs.".join(r[0] for r in runs)[:200]
     return _save(fig, out_dir / f"{name}.overlay.png", tight=False)

@@ -27,9 +27,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from hdpt import __version__, _jit_cache
-from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_spec, resolve_file
-from hdpt.config.jobs import JobFile, RunEntry, Variant
-from hdpt.errors import UsageError
+from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, resolve_file, validate_doc
+from hdpt.config.jobs import MAX_RUNS, JobFile, RunEntry, Variant
+from hdpt.config.yaml_io import load_yaml
+from hdpt.errors import HdptError, UsageError
 from hdpt.io import atomic
 from hdpt.io.tables import write_table
 from hdpt.study.derive import DeriveSettings
@@ -72,8 +73,24 @@ class BatchResult:
     wall_s: float = 0.0
 
 
+_LINES: dict[int, tuple[JobFile, Callable[[tuple], int | None]]] = {}
+
+
 def load_job(path: str | Path) -> JobFile:
-    return load_spec(JobFile, path)
+    """The validated job file; the lines of its keys are kept for the messages of ``plan``."""
+    doc = load_yaml(path)
+    job = validate_doc(JobFile, doc)
+    _LINES[id(job)] = (job, doc.line_of)
+    return job
+
+
+def _line(job: JobFile, where: str) -> str:
+    hit = _LINES.get(id(job))
+    if hit is None or hit[0] is not job:
+        return ""
+    loc = tuple(int(p) if p.isdigit() else p for p in where.split("."))
+    line = hit[1](loc)
+    return f"{line}:" if line else ""
 
 
 def _with_mass(ref: VehicleRef, variant: Variant | RunEntry | None) -> tuple[VehicleRef, str]:
@@ -96,11 +113,23 @@ def _sha(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+_HASHES: dict[int, tuple[object, str]] = {}
+
+
+def _model_sha(model) -> str:
+    """The hash of a validated model's content, once per object (a batch names the same cycle in many runs)."""
+    hit = _HASHES.get(id(model))
+    if hit is None or hit[0] is not model:
+        hit = (model, _sha(model.model_dump_json()))
+        _HASHES[id(model)] = hit
+    return hit[1]
+
+
 def run_key(ref: VehicleRef, cycle: Cycle, schedule: Schedule | None, alpha: float, job: JobFile, settings: DeriveSettings) -> str:
     blob = {
-        "vehicle": _sha(ref.vehicle.model_dump_json()),
-        "cycle": _sha(cycle.model_dump_json()),
-        "schedule": _sha(schedule.model_dump_json()) if schedule is not None else {"derived": asdict(settings)},
+        "vehicle": _model_sha(ref.vehicle),
+        "cycle": _model_sha(cycle),
+        "schedule": _model_sha(schedule) if schedule is not None else {"derived": asdict(settings)},
         "alpha_deg": alpha,
         "stepping": job.stepping,
         "dt_ms": job.dt_ms,
@@ -152,8 +181,42 @@ def plan(job: JobFile, job_path: str | Path) -> list[BatchRun]:
         s, p = schedules[ref]
         return s, str(p)
 
-    specs: list[tuple[VehicleRef, str, str, str | None, float | None]] = []  # (vehicle, variant, cycle, schedule, α)
     m = job.matrix
+    # the size first (a huge matrix is refused before anything is loaded), then every file the job names,
+    # all problems at once
+    n_runs = len(job.runs)
+    if m is not None:
+        n_var = sum(max(1, len(e.variants)) if not isinstance(e, str) else 1 for e in m.vehicles)
+        n_runs += n_var * len(m.cycles) * max(1, len(m.schedules)) * max(1, len(m.alpha_deg))
+    if n_runs > MAX_RUNS:
+        raise UsageError(f"{job_path}: the batch has {n_runs} runs, over the limit of {MAX_RUNS:,} per job file")
+    problems: list[str] = []
+
+    def check(where: str, fn, *args) -> None:
+        try:
+            fn(*args)
+        except HdptError as exc:
+            problems.append(f"{job_path}:{_line(job, where)} {where}: {exc}")
+
+    if m is not None:
+        for i, entry in enumerate(m.vehicles):
+            check(f"matrix.vehicles.{i}", vehicle, entry if isinstance(entry, str) else entry.vehicle)
+        for i, c in enumerate(m.cycles):
+            check(f"matrix.cycles.{i}", cycle, c)
+        for i, sname in enumerate(m.schedules):
+            if sname != "derived":
+                check(f"matrix.schedules.{i}", lambda r: schedules.setdefault(r, (load_schedule(find(r, "schedule")), find(r, "schedule"))), sname)
+    for i, r in enumerate(job.runs):
+        check(f"runs.{i}.vehicle", vehicle, r.vehicle)
+        check(f"runs.{i}.cycle", cycle, r.cycle)
+        if r.schedule not in (None, "derived"):
+            check(f"runs.{i}.schedule", lambda ref: schedules.setdefault(ref, (load_schedule(find(ref, "schedule")), find(ref, "schedule"))), r.schedule)
+    for vkey, vobj in list(vehicles.items()):
+        check(f"the default schedule of {vkey}", schedule, None, vobj)
+    if problems:
+        raise UsageError("\n".join(problems) if len(problems) == 1 else f"{len(problems)} problems:\n" + "\n".join(problems))
+
+    specs: list[tuple[VehicleRef, str, str, str | None, float | None]] = []  # (vehicle, variant, cycle, schedule, α)
     if m is not None:
         for entry in m.vehicles:
             e = entry if not isinstance(entry, str) else None
@@ -182,8 +245,6 @@ def plan(job: JobFile, job_path: str | Path) -> list[BatchRun]:
         seen[name] = len(out)
         key = run_key(ref, cyc, sched, alpha, job, settings)
         out.append(BatchRun(name, key, ref, vname, cyc, str(cpath), sched, spath if sched is not None else _derived_path(alpha), alpha))
-    if len(out) > 10_000:
-        raise UsageError(f"the batch has {len(out)} runs, over the limit of 10,000 per job file")
     return out
 
 

@@ -123,9 +123,23 @@ def test_job_file_errors_name_the_file_key_and_line(elsewhere):
     (elsewhere / "jobs.yaml").write_text("schema_version: 1\nname: bad\nmatrix:\n  vehicles: [hd16t]\n  cycles: [ftp75]\n  alpha_deg: [40, 95]\n")
     r = CliRunner().invoke(main, ["batch", "jobs.yaml"])
     assert r.exit_code == 2 and "jobs.yaml:6" in r.output and "alpha_deg" in r.output, r.output
-    (elsewhere / "jobs.yaml").write_text("schema_version: 1\nname: bad\nruns:\n  - {vehicle: hd16t, cycle: nosuchcycle}\n")
+    (elsewhere / "jobs.yaml").write_text(
+        "schema_version: 1\nname: bad\nruns:\n  - {vehicle: hd16t, cycle: nosuchcycle}\n  - {vehicle: nosuchtruck, cycle: ftp75}\n"
+    )
     r = CliRunner().invoke(main, ["batch", "jobs.yaml"])
-    assert r.exit_code == 2 and "unknown cycle 'nosuchcycle'" in r.output
+    assert r.exit_code == 2 and "2 problems" in r.output, r.output  # every problem at once, each with its line
+    assert "jobs.yaml:4: runs.0.cycle: unknown cycle 'nosuchcycle'" in r.output and "jobs.yaml:5: runs.1.vehicle: unknown vehicle 'nosuchtruck'" in r.output
+    (elsewhere / "jobs.yaml").write_text(
+        "schema_version: 1\nname: big\nmatrix:\n  vehicles: [hd16t]\n  cycles: ["
+        + ",".join(["ftp75"] * 100)
+        + "]\n  alpha_deg: ["
+        + ",".join(str(a) for a in range(1, 90))
+        + "]\n  schedules: ["
+        + ",".join(["derived"] * 2)
+        + "]\n"
+    )
+    r = CliRunner().invoke(main, ["batch", "jobs.yaml"])
+    assert r.exit_code == 2 and "17800 runs, over the limit" in r.output
     (elsewhere / "jobs.yaml").write_text("schema_version: 1\nname: bad\n")
     r = CliRunner().invoke(main, ["batch", "jobs.yaml"])
     assert r.exit_code == 2 and "no runs" in r.output
