@@ -164,10 +164,7 @@ class DaskEngine:
             self._cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
             self.client = distributed.Client(self._cluster)
         elif address.startswith(("tcp://", "tls://", "ws://", "wss://", "inproc://")):
-            try:
-                self.client = distributed.Client(address, timeout=connect_timeout_s)
-            except (OSError, TimeoutError) as exc:
-                raise UsageError(f"--scheduler {address}: cannot reach the Dask scheduler: {exc}") from None
+            self.client = _connect(distributed, address, connect_timeout_s)
         else:
             raise UsageError(f"--scheduler {address!r}: give tcp://host:port of a Dask scheduler or local:N for N local workers")
         self.name = f"Dask {address}"
@@ -219,6 +216,34 @@ class DaskEngine:
             self.client.cancel(futures)
             raise
         return out
+
+
+def _connect(distributed, address: str, timeout_s: float):
+    """A client of the scheduler at ``address``, or a UsageError within ``timeout_s``. The connection is made
+    in a thread that this one waits for with a hard limit: a server that accepts the TCP connection but
+    never speaks Dask's protocol (an HTTP server, a wrong port) would otherwise hold the handshake for ever,
+    deaf to Ctrl-C and SIGTERM."""
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def attempt() -> None:
+        try:
+            box["client"] = distributed.Client(address, timeout=timeout_s)
+        except BaseException as exc:  # handed to the waiting thread
+            box["error"] = exc
+
+    t = threading.Thread(target=attempt, name="hdpt-dask-connect", daemon=True)
+    t.start()
+    t0 = time.monotonic()
+    while t.is_alive() and time.monotonic() - t0 < timeout_s + 2.0:
+        t.join(0.1)
+        stop.check()  # SIGTERM or Ctrl-C while connecting: stop here
+    if "client" in box:
+        return box["client"]
+    if "error" in box:
+        raise UsageError(f"--scheduler {address}: cannot reach the Dask scheduler: {box['error']}") from None
+    raise UsageError(f"--scheduler {address}: no Dask scheduler answered within {timeout_s:g} s (is it the scheduler's address and port?)")
 
 
 def make_engine(scheduler: str | None, jobs: int) -> LocalEngine | DaskEngine:

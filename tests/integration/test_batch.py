@@ -197,3 +197,22 @@ def test_compare_schedules_on_dask_equals_the_local_pool(dask2):
     local = runner.compare(HD16T, cycles, base, cand, DeriveSettings(), engine=LocalEngine(1))
     dist = runner.compare(HD16T, cycles, base, cand, DeriveSettings(), engine=dask2)
     assert local == dist and len(dist["rows"]) == 2
+
+
+def test_a_scheduler_address_that_never_speaks_dask_fails_in_time():
+    """A server that accepts the connection and stays silent (a wrong port) must not hold the batch for ever."""
+    import socket
+    import time
+
+    from hdpt.errors import UsageError
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(UsageError, match="no Dask scheduler answered|cannot reach"):
+            DaskEngine(f"tcp://127.0.0.1:{srv.getsockname()[1]}", connect_timeout_s=2.0)
+        assert time.monotonic() - t0 < 10
+    finally:
+        srv.close()
