@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import stat
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,6 +42,7 @@ from hdpt.units import ms_to_s
 
 Engine = LocalEngine | DaskEngine
 Progress = Callable[[int, int], None]
+MAX_SUMMARY_BYTES = 16 * 1024 * 1024  # a run's summary is a few kB
 ID_COLUMNS = ("run", "vehicle", "variant", "mass_kg", "cycle", "schedule", "alpha_deg", "stepping", "dt_s", "status", "error")
 
 
@@ -256,6 +259,9 @@ def _finished(out_dir: Path, run: BatchRun, need_log: bool) -> dict | None:
     """The summary of a run finished by an earlier call with the same key, if there is one."""
     p = _summary_path(out_dir, run)
     try:
+        st = os.stat(p)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_SUMMARY_BYTES:
+            return None  # a FIFO would block the read for ever; a huge file is not one of ours
         summary = json.loads(p.read_text())
     except (OSError, ValueError):
         return None
@@ -318,6 +324,8 @@ def run_batch(
     out_dir = Path(out_dir)
     runs = plan(job, job_path)
     atomic.check_writable(out_dir / "runs")
+    for target in (out_dir / "runs.parquet", out_dir / "runs.csv", out_dir / "batch.json", *(_summary_path(out_dir, r) for r in runs)):
+        atomic.check_target(target)  # a folder, FIFO or device in the way is found before anything runs
     settings = settings_of(job)
     summaries: dict[int, dict] = {}
     failures: dict[int, dict] = {}

@@ -216,3 +216,16 @@ def test_a_scheduler_address_that_never_speaks_dask_fails_in_time():
         assert time.monotonic() - t0 < 10
     finally:
         srv.close()
+
+
+def test_a_fifo_or_folder_in_place_of_an_output_is_refused_before_running(elsewhere):
+    import time
+
+    (elsewhere / "jobs.yaml").write_text("schema_version: 1\nname: f\nruns:\n  - {vehicle: hd16t, cycle: nycc}\n")
+    runs = elsewhere / "runs" / "f" / "runs"
+    runs.mkdir(parents=True)
+    os.mkfifo(runs / "hd16t-nycc-baseline_engine_speed-a40.summary.json")
+    t0 = time.monotonic()
+    r = CliRunner().invoke(main, ["batch", "jobs.yaml", "--jobs", "1"])
+    assert r.exit_code == 2 and "is not a regular file" in r.output and time.monotonic() - t0 < 30, r.output
+    assert not (elsewhere / "runs" / "f" / "runs.parquet").exists()
