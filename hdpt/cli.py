@@ -715,11 +715,14 @@ def diff(a, b, show_all, as_json):
 
     docs = []
     for p in (a, b):
+        _check_log_file(p)  # a regular file (a FIFO would block the read for ever)
+        if os.stat(p).st_size > 64 * 1024 * 1024:
+            raise UsageError(f"{p}: over 64 MiB: not a run's summary")
         try:
             d = json.loads(Path(p).read_text())
         except FileNotFoundError:
             raise UsageError(f"{p}: no such file") from None
-        except (OSError, UnicodeDecodeError, ValueError) as exc:
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
             raise UsageError(f"{p}: not a summary JSON file ({type(exc).__name__})") from None
         if not isinstance(d, dict) or "fuel_kg" not in d:
             raise UsageError(f"{p}: not an hdpt summary (no fuel_kg)")
