@@ -69,31 +69,47 @@ def scan_chunk(buf, wanted, values, n_values, msg_chan, msg_time, msg_first, msg
                             p += 1
                         mant = np.int64(0)
                         exp = 0
+                        nd = 0  # significant digits kept: 18 fit an int64; later ones only scale
                         while p < end and 48 <= buf[p] <= 57:
-                            mant = mant * 10 + (buf[p] - 48)
+                            if nd < 18:
+                                mant = mant * 10 + (buf[p] - 48)
+                                if mant > 0:
+                                    nd += 1
+                            else:
+                                exp += 1
                             p += 1
                         if p < end and buf[p] == 46:
                             p += 1
                             while p < end and 48 <= buf[p] <= 57:
-                                mant = mant * 10 + (buf[p] - 48)
-                                exp -= 1
+                                if nd < 18:
+                                    mant = mant * 10 + (buf[p] - 48)
+                                    exp -= 1
+                                    if mant > 0:
+                                        nd += 1
                                 p += 1
                         if p < end and (buf[p] == 101 or buf[p] == 69):
                             p += 1
                             eneg = False
-                            if buf[p] == 45:
+                            if p < end and buf[p] == 45:
                                 eneg = True
                                 p += 1
-                            elif buf[p] == 43:
+                            elif p < end and buf[p] == 43:
                                 p += 1
                             e = 0
                             while p < end and 48 <= buf[p] <= 57:
-                                e = e * 10 + (buf[p] - 48)
+                                if e < 100000:  # beyond this every value is 0 or inf anyway
+                                    e = e * 10 + (buf[p] - 48)
                                 p += 1
                             exp += -e if eneg else e
                         if n_values >= values.shape[0]:
                             return -1, -1
                         v = float(mant)
+                        if exp > 400:
+                            v = v * 1e300 * 1e300 if mant > 0 else 0.0  # inf (or 0 for 0e400)
+                            exp = 0
+                        elif exp < -400:
+                            v = 0.0
+                            exp = 0
                         while exp < -30:
                             v *= 1e-30
                             exp += 30
