@@ -42,7 +42,8 @@ def timeseries_table(log: np.ndarray, clutches: Sequence[str]):
     for k, ((name, unit), (kind, desc)) in enumerate(zip(cols, meta)):
         col = log[:, k]
         if kind == "integer":
-            arr = pa.array(np.rint(col).astype(np.int64))
+            missing = ~np.isfinite(col)  # a field the log does not have: null, not a cast of NaN
+            arr = pa.array(np.where(missing, 0.0, np.rint(np.where(missing, 0.0, col))).astype(np.int64), mask=missing)
         else:
             arr = pa.array(np.ascontiguousarray(col, dtype=np.float64))
         arrays.append(arr)
