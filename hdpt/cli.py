@@ -416,11 +416,21 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
 
 
 def _fmt(value, fmt: str) -> str:
-    return "–" if value is None else fmt.format(value)
+    if value is None:
+        return "–"
+    try:
+        return fmt.format(value)
+    except (ValueError, TypeError):  # a reused summary edited by hand: show what is there
+        return _printable(str(value))
+
+
+def _printable(text: str) -> str:
+    """Text without terminal control characters (a value from a file must not drive the terminal)."""
+    return "".join(c if c.isprintable() else "?" for c in text)
 
 
 def _print_table(headers, rows):
-    w = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]
+    w = [max([len(str(h))] + [len(str(r[i])) for r in rows]) for i, h in enumerate(headers)]
     click.echo("  ".join(str(h).ljust(w[i]) for i, h in enumerate(headers)))
     for r in rows:
         click.echo("  ".join(str(c).ljust(w[i]) for i, c in enumerate(r)))
@@ -598,9 +608,8 @@ def batch(job_file, out_dir, jobs, scheduler, no_resume, as_json):
 
     job = B.load_job(job_file)
     out = Path(out_dir) if out_dir else Path("runs") / job.name
-    n = len(B.plan(job, job_file))
     engine = make_engine(scheduler, jobs or default_jobs())
-    click.echo(f"{job.name}: {n} runs on {engine.name}", err=True)
+    click.echo(f"{job.name}: on {engine.name}", err=True)
     bar = Progress(f"batch {job.name}", delay_s=0.5, unit="tasks")
     try:
         res = B.run_batch(job, job_file, out, engine=engine, progress=bar, resume=not no_resume, say=lambda t: click.echo(t, err=True))
@@ -691,6 +700,10 @@ def export(log, fmt, output):
     path = Path(log)
     _check_log_file(path)
     out = Path(output) if output else path.with_name(f"{path.stem}.timeseries.{fmt}")
+    if out.exists() and os.path.samefile(out, path):
+        from hdpt.errors import UsageError
+
+        raise UsageError(f"-o {out} is the log itself: give another file for the table")
     try:
         arr, clutches, _ = tables.log_from_mcap(path)
     except KeyboardInterrupt:
@@ -754,7 +767,7 @@ def _short(v) -> str:
         return "–"
     if isinstance(v, float):
         return f"{v:.6g}"
-    text = str(v)
+    text = _printable(str(v))
     return text if len(text) <= 40 else text[:37] + "..."
 
 

@@ -252,7 +252,14 @@ def diff_summaries(a: dict, b: dict) -> list[dict[str, Any]]:
     for k in keys:
         va, vb = fa.get(k), fb.get(k)
         num = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (va, vb))
-        delta = float(vb) - float(va) if num else None  # type: ignore[arg-type]
-        rel = delta / abs(float(va)) if delta is not None and va != 0 else None  # type: ignore[arg-type]
+        try:
+            delta = float(vb) - float(va) if num else None  # type: ignore[arg-type]
+            rel = delta / abs(float(va)) if delta is not None and va != 0 else None  # type: ignore[arg-type]
+        except OverflowError:  # an integer beyond any float: no change can be given
+            delta = rel = None
+        if delta is not None and not math.isfinite(delta):
+            delta = rel = None  # --json must stay JSON (no NaN or infinity)
+        elif rel is not None and not math.isfinite(rel):
+            rel = None
         rows.append({"key": k, "a": va, "b": vb, "change": delta, "rel_change": rel, "same": va == vb})
     return rows

@@ -63,11 +63,11 @@ def _err(path: Path, msg: str) -> UsageError:
 def _json(path: Path) -> dict:
     try:
         raw = read_limited(path, "VECTO file", MAX_JSON_BYTES)
-    except ConfigError as exc:
+    except (ConfigError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
     try:
         doc = json.loads(raw.decode("utf-8-sig"))
-    except (UnicodeDecodeError, ValueError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise _err(path, f"not a VECTO JSON file ({type(exc).__name__}: {str(exc)[:80]})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("Body"), dict):
         raise _err(path, "not a VECTO component file: no 'Body' object")
@@ -78,7 +78,7 @@ def _table(path: Path, ncols: int, what: str) -> np.ndarray:
     """A VECTO CSV table: an optional header line, ``#`` comments, the first ``ncols`` columns as numbers."""
     try:
         text = read_limited(path, f"VECTO {what}").decode("utf-8-sig")
-    except ConfigError as exc:
+    except (ConfigError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
     except UnicodeDecodeError:
         raise _err(path, f"the {what} is not UTF-8 text") from None

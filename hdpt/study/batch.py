@@ -28,11 +28,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from hdpt import __version__, _jit_cache
+from hdpt import __version__, _jit_cache, stop
 from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, resolve_file, validate_doc
 from hdpt.config.jobs import MAX_RUNS, JobFile, RunEntry, Variant
 from hdpt.config.yaml_io import load_yaml
-from hdpt.errors import HdptError, UsageError
+from hdpt.errors import HdptError, OutputError, UsageError
 from hdpt.io import atomic
 from hdpt.io.tables import write_table
 from hdpt.study.derive import DeriveSettings
@@ -146,7 +146,7 @@ def settings_of(job: JobFile) -> DeriveSettings:
     return DeriveSettings(method=job.derive_method)
 
 
-def plan(job: JobFile, job_path: str | Path) -> list[BatchRun]:
+def plan(job: JobFile, job_path: str | Path, say: Callable[[str], None] = lambda s: None) -> list[BatchRun]:
     """Every run of the job, in the order of the file (matrix first), with names and keys."""
     job_path = Path(job_path)
     project = job_path.parent
@@ -236,7 +236,10 @@ def plan(job: JobFile, job_path: str | Path) -> list[BatchRun]:
         specs.append((ref, vname, r.cycle, r.schedule, r.alpha_deg))
     out: list[BatchRun] = []
     seen: dict[str, int] = {}
-    for ref, vname, c, sref, aref in specs:
+    say(f"{len(specs)} runs")
+    for k, (ref, vname, c, sref, aref) in enumerate(specs):
+        if k % 200 == 0:
+            stop.check()  # SIGTERM while a large batch is planned
         cyc, cpath = cycle(c)
         sched, spath = schedule(sref, ref)
         alpha = float(aref if aref is not None else ref.vehicle.engine_controller.alpha_deg)
@@ -265,8 +268,10 @@ def _finished(out_dir: Path, run: BatchRun, need_log: bool) -> dict | None:
         summary = json.loads(p.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(summary, dict) or summary.get("batch", {}).get("key") != run.key:
+    if not isinstance(summary, dict) or not isinstance(summary.get("batch"), dict) or summary["batch"].get("key") != run.key:
         return None
+    if not all(isinstance(summary.get(k), int | float) and not isinstance(summary.get(k), bool) for k in ("fuel_kg", "distance_km", "shift_count")):
+        return None  # not a summary hdpt wrote (edited or damaged): the run is computed again
     if need_log and not (out_dir / "runs" / f"{run.name}.mcap").is_file():
         return None
     return summary
@@ -306,7 +311,7 @@ def table_row(run: BatchRun, summary: dict | None, failure: dict | None) -> dict
         row["dt_s"] = summary.get("dt_s")
         flat = _flat({k: v for k, v in summary.items() if k not in SKIP})
         row["stepping"] = flat.pop("stepping.mode", "") or ""
-        row.update(flat)
+        row.update({k: v for k, v in flat.items() if k not in ID_COLUMNS})  # the identifying columns are the batch's, not the file's
     return row
 
 
@@ -322,8 +327,11 @@ def run_batch(
 ) -> BatchResult:
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
-    runs = plan(job, job_path)
-    atomic.check_writable(out_dir / "runs")
+    for d in (out_dir, out_dir / "runs"):  # before planning (which may take a while): an --out in the way fails at once
+        if d.exists() and not d.is_dir():
+            raise OutputError(f"output path {d} exists and is not a directory")
+    runs = plan(job, job_path, say)
+    atomic.check_writable(out_dir / "runs")  # created only for a job that plans
     for target in (out_dir / "runs.parquet", out_dir / "runs.csv", out_dir / "batch.json", *(_summary_path(out_dir, r) for r in runs)):
         atomic.check_target(target)  # a folder, FIFO or device in the way is found before anything runs
     settings = settings_of(job)

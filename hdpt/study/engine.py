@@ -161,7 +161,13 @@ class DaskEngine:
             if not 1 <= n <= 256:
                 raise UsageError(f"--scheduler {address}: local:N needs a number of workers N within 1–256")
             # one single-threaded worker process per core: the kernel holds the GIL while it runs
-            self._cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
+            # the workers start with SIGINT ignored (inherited across their exec): a Ctrl-C at the terminal reaches the
+            # whole process group, and only this process should act on it (it cancels the tasks and closes the cluster)
+            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                self._cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
+            finally:
+                signal.signal(signal.SIGINT, old)
             self.client = distributed.Client(self._cluster)
         elif address.startswith(("tcp://", "tls://", "ws://", "wss://", "inproc://")):
             self.client = _connect(distributed, address, connect_timeout_s)

@@ -92,6 +92,14 @@ def test_a_failing_run_is_retried_once_then_reported_and_the_others_kept(elsewhe
     # the two good runs are not recomputed when the batch is run again; the failed one is tried again
     r = CliRunner().invoke(main, ["batch", "jobs.yaml", "--jobs", "1"])
     assert r.exit_code == 3 and "2 of 3 runs finished by an earlier call" in r.output
+    # a reused summary damaged by hand is computed again, never trusted or a crash
+    p = Path("runs/mixed/runs/hd16t-nycc-baseline_engine_speed-a40.summary.json")
+    d = json.loads(p.read_text())
+    d["batch"], d["status"] = "x", "evil"
+    p.write_text(json.dumps(d))
+    r = CliRunner().invoke(main, ["batch", "jobs.yaml", "--jobs", "1"])
+    assert r.exit_code == 3 and "1 of 3 runs finished by an earlier call" in r.output, r.output
+    assert list(pd.read_parquet("runs/mixed/runs.parquet")["status"]) == ["failed", "ok", "ok"]
 
 
 def _flaky(arg):

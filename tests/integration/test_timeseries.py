@@ -76,6 +76,8 @@ def test_diff_of_two_runs_figure_by_figure(nycc_run, tmp_path):
     r = CliRunner().invoke(main, ["diff", a, b])
     assert r.exit_code == 0 and "fuel_kg" in r.output and "%" in r.output and "figures differ" in r.output
     assert CliRunner().invoke(main, ["diff", a, str(tmp_path / "nothing.json")]).exit_code == 2
+    r = CliRunner().invoke(main, ["diff", a, a])  # the same run twice: nothing differs, no table rows
+    assert r.exit_code == 0 and "0 of" in r.output, r.output
 
 
 def test_log_time_is_simulated_by_default_and_wall_on_request(nycc_run, tmp_path):
