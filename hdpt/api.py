@@ -84,6 +84,9 @@ def describe_events(ev: np.ndarray) -> list[tuple[float, int, str, str]]:
 
 
 TIMESERIES_FORMATS = ("parquet", "csv")
+# --log-time sim: the cycle's t = 0 is 2000-01-01T00:00:00Z, the same for every run (they line up, and a run
+# gives the same file), and a plausible date for Foxglove (log times near 1970 read as a unit mistake)
+SIM_EPOCH_NS = 946_684_800 * 1_000_000_000
 LOG_TIMES = ("sim", "wall")
 
 
@@ -191,7 +194,7 @@ def run(
     kept: list[np.ndarray] = []
     try:
         log = files.open_log(
-            start_ns=0 if log_time == "sim" else time.time_ns(),
+            start_ns=SIM_EPOCH_NS if log_time == "sim" else time.time_ns(),
             clutches=compiled.clutch_names,
             config=_config_docs(inputs, alpha),
             run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz, stepping, dt_long_s, log_time),

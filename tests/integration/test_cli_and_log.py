@@ -138,7 +138,7 @@ def test_mcap_round_trip(tmp_path):
     assert np.allclose(speeds, mem[:, LOG.spd_vehicle_mps], rtol=1e-6, atol=1e-12)
     assert gears == mem[:, LOG.gear].astype(int).tolist()
     # nanosecond log times: simulated time by default (the wall-clock start plus simulated time with --log-time wall)
-    assert np.diff(times).min() == 20_000_000 and times[0] == 0  # log times are simulated time by default (--log-time sim)
+    assert np.diff(times).min() == 20_000_000 and times[0] == 946_684_800 * 10**9  # simulated time from 2000-01-01 by default (--log-time sim)
     assert any("shift 1→2 started" in e["message"] for e in events) and all(e["level"] in (2, 3, 5) for e in events)
     assert meta["run_config"]["vehicle"] == "hd16t" and meta["run_config"]["alpha_deg"] == "40"
     assert float(meta["run_summary"]["fuel_kg"]) == pytest.approx(out.summary["fuel_kg"])

@@ -87,7 +87,7 @@ def test_log_time_is_simulated_by_default_and_wall_on_request(nycc_run, tmp_path
         with open(path, "rb") as fh:
             return next(make_reader(fh).iter_messages(topics=["/vehicle"]))[2].log_time
 
-    assert first_ns(f"{stem}.mcap") == 0  # sim: the cycle's start is t = 0
+    assert first_ns(f"{stem}.mcap") == 946_684_800 * 10**9  # sim: the cycle's t = 0 is 2000-01-01T00:00:00Z
     r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", "nycc", "--log-time", "wall", "--log-rate-hz", "1", "--out", str(tmp_path)])
     assert r.exit_code == 0
     assert first_ns(tmp_path / "hd16t-nycc-baseline_engine_speed.mcap") > 1.7e18  # after 2023, in ns
