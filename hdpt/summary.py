@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -232,21 +233,25 @@ def format_table(s: dict) -> str:
     return "\n".join(f"  {k.ljust(w)}  {v}" for k, v in rows)
 
 
-def _flat_figures(d: dict, prefix: str = "") -> dict[str, Any]:
+def flat_figures(d: dict, prefix: str = "", lists_as_json: bool = False) -> dict[str, Any]:
+    """A summary's figures under dotted keys (``drivability.peak_jerk_p95_mps3``); lists are left out, or kept as
+    JSON text with ``lists_as_json`` (a table cell)."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(_flat_figures(v, key + "."))
+            out.update(flat_figures(v, key + ".", lists_as_json))
         elif isinstance(v, bool | int | float | str) or v is None:
             out[key] = v
+        elif lists_as_json and isinstance(v, list | tuple):
+            out[key] = json.dumps(v)
     return out
 
 
 def diff_summaries(a: dict, b: dict) -> list[dict[str, Any]]:
     """Figure by figure, A against B: every key of either summary (nested keys dotted), both values, and
     for numbers the change B − A and the relative change (B − A) / |A| (None where A is 0 or either is missing)."""
-    fa, fb = _flat_figures(a), _flat_figures(b)
+    fa, fb = flat_figures(a), flat_figures(b)
     keys = list(fa) + [k for k in fb if k not in fa]
     rows = []
     for k in keys:

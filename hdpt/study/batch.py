@@ -38,6 +38,7 @@ from hdpt.io.tables import write_table
 from hdpt.study.derive import DeriveSettings
 from hdpt.study.engine import DaskEngine, LocalEngine, TaskFailure
 from hdpt.study.runner import RunTask, VehicleRef, _derived_path, derive_task, simulate_task
+from hdpt.summary import flat_figures
 from hdpt.units import ms_to_s
 
 Engine = LocalEngine | DaskEngine
@@ -277,19 +278,6 @@ def _finished(out_dir: Path, run: BatchRun, need_log: bool) -> dict | None:
     return summary
 
 
-def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flat(v, key + "."))
-        elif isinstance(v, list | tuple):
-            out[key] = json.dumps(v)
-        else:
-            out[key] = v
-    return out
-
-
 SKIP = {"inputs", "batch", "hdpt_version", "vehicle", "cycle", "schedule", "alpha_deg", "dt_s"}
 
 
@@ -309,7 +297,7 @@ def table_row(run: BatchRun, summary: dict | None, failure: dict | None) -> dict
     }
     if summary is not None:
         row["dt_s"] = summary.get("dt_s")
-        flat = _flat({k: v for k, v in summary.items() if k not in SKIP})
+        flat = flat_figures({k: v for k, v in summary.items() if k not in SKIP}, lists_as_json=True)
         row["stepping"] = flat.pop("stepping.mode", "") or ""
         row.update({k: v for k, v in flat.items() if k not in ID_COLUMNS})  # the identifying columns are the batch's, not the file's
     return row
