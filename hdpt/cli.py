@@ -591,6 +591,63 @@ def compare_schedules(
         click.echo(f"wrote {p}")
 
 
+@main.command("optimal-gears")
+@click.argument("vehicle", type=click.Path(dir_okay=False))
+@click.option("--cycle", "cycle_ref", default=None, help="Cycle stem or file (default: the vehicle file's).")
+@click.option("--alpha", "alpha_text", help="α of the replay, degrees (default: the vehicle file's).")
+@click.option("--min-time-in-gear-s", type=float, default=2.0, show_default=True, help="No shift sooner than this after the last one.")
+@click.option("--shift-cost-g", type=float, default=1.0, show_default=True, help="Fuel charged per shift for its interruption and slip, g.")
+@click.option("--standstill-gear", type=int, default=1, show_default=True, help="Gear while the vehicle stands (0 = any).")
+@click.option("--allow-skips", is_flag=True, help="Allow shifts of more than one gear.")
+@click.option("--lead-s", type=float, default=0.0, show_default=True, help="Replay: command each shift this much earlier.")
+@click.option("--no-replay", is_flag=True, help="Only the quasi-static bound; no dynamic replay.")
+@click.option("--out", "out_dir", default="runs/optimal-gears", show_default=True, help="Output folder.")
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON on stdout.")
+def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost_g, standstill_gear, allow_skips, lead_s, no_replay, out_dir, as_json):
+    """The least fuel any gear choice can burn on the cycle (dynamic programming), and its replay (docs/model.md §13)."""
+    import math
+    from pathlib import Path
+
+    from hdpt.config import load_vehicle, resolve_file
+    from hdpt.errors import UsageError
+    from hdpt.io import atomic
+    from hdpt.study import runner
+    from hdpt.study.optimal import GearRules
+
+    vpath = resolve_file(vehicle, "vehicle")
+    veh = load_vehicle(vpath)
+    cpath = resolve_file(cycle_ref or veh.default_cycle, "cycle", vpath)
+    alpha = runner.parse_alphas(alpha_text)[0] if alpha_text else None
+    if not (math.isfinite(lead_s) and 0 <= lead_s <= 5):
+        raise UsageError(f"--lead-s {lead_s:g}: must lie within 0–5 s")
+    rules = GearRules(min_time_in_gear_s, shift_cost_g, allow_skips, standstill_gear)
+    rules.check(len(veh.gearbox.gears))
+    out = Path(out_dir)
+    atomic.check_writable(out)
+    res, sched = runner.optimal_gears_study(vpath, cpath, rules, alpha_deg=alpha, replay=not no_replay, lead_s=lead_s)
+    stem = f"{res['vehicle']}-{res['cycle']}-dp"
+    runner.write_schedule(sched, out / f"{stem}.yaml")
+    atomic.write_json(out / f"{stem}.json", res)
+    if as_json:
+        click.echo(json.dumps(res, indent=1))
+    else:
+        b = res["bound"]
+        click.echo(f"{res['vehicle']} on {res['cycle']}: least fuel of any gear sequence (quasi-static) {b['fuel_kg']:.4f} kg, {b['shift_count']} shifts")
+        click.echo(f"  rules: ≥ {rules.min_time_in_gear_s:g} s in gear, {rules.shift_cost_g:g} g per shift, standstill gear {rules.standstill_gear or 'any'}")
+        click.echo("  time in gear: " + ", ".join(f"{g}: {t:.0f} s" for g, t in b["time_in_gear_s"].items()))
+        if b["short_of_trace_s"] or b["overspeed_s"]:
+            short, over = b["short_of_trace_s"], b["overspeed_s"]
+            click.echo(f"  the trace asks more than the vehicle can give for {short:.0f} s (flat out there); overspeed {over:.0f} s")
+        if "replay" in res:
+            r = res["replay"]
+            click.echo(
+                f"replayed in the dynamic kernel: {r['fuel_kg']:.4f} kg, {r['shift_count']} shifts, "
+                f"RMS speed error {r['speed_error_rms_mps']:.3f} m/s, {r['trace_violation_s']:.1f} s outside the trace tolerance"
+            )
+        click.echo(f"wrote {out / f'{stem}.json'}")
+        click.echo(f"wrote {out / f'{stem}.yaml'}")
+
+
 @main.command()
 @click.argument("job_file", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", help="Output folder (default: runs/<the job's name>).")

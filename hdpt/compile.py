@@ -16,7 +16,7 @@ from hdpt.model.driver import DriverParams
 from hdpt.model.engine import EngineParams
 from hdpt.model.engine_control import ControllerParams
 from hdpt.model.gearbox import CL_COLS, SHIFT_TYPE_NAMES, GearboxParams
-from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_SPEED_THROTTLE, ScheduleParams
+from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_GEAR_SEQUENCE, KIND_SPEED_THROTTLE, ScheduleParams
 from hdpt.model.torque_converter import ConverterParams
 from hdpt.model.vehicle import VehicleParams
 from hdpt.sim.params import Compiled, SimParams
@@ -225,7 +225,10 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
     down = np.zeros(max(ng - 1, 1))
     npts = 2
     lines: list = []
-    kind = {"fixed": KIND_FIXED, "engine_speed": KIND_ENGINE_SPEED, "speed_throttle": KIND_SPEED_THROTTLE}[sched.kind]
+    kinds = {"fixed": KIND_FIXED, "engine_speed": KIND_ENGINE_SPEED, "speed_throttle": KIND_SPEED_THROTTLE, "gear_sequence": KIND_GEAR_SEQUENCE}
+    kind = kinds[sched.kind]
+    seq_t = np.zeros(1)
+    seq_g = np.zeros(1, dtype=np.int64)
     fixed = 0
     signal_engine = 0
     if sched.kind == "fixed":
@@ -243,6 +246,15 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         up[:] = np.asarray(es.upshift_rpm) * RPM
         down[:] = np.asarray(es.downshift_rpm) * RPM
         signal_engine = 1 if es.signal == "engine" else 0
+    elif sched.kind == "gear_sequence":
+        gs = sched.gear_sequence
+        assert gs is not None
+        too_high = [k for k, g in enumerate(gs.gear) if g > ng]
+        if too_high:
+            k = too_high[0]
+            raise ConfigError(file, [(f"gear_sequence.gear.{k}", None, f"gear {gs.gear[k]} does not exist; vehicle {v.name} has gears 1..{ng}")])
+        seq_t = np.asarray(gs.time_s, dtype=float)
+        seq_g = np.asarray(gs.gear, dtype=np.int64) - 1
     else:
         st = sched.speed_throttle
         assert st is not None
@@ -273,6 +285,8 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         line_up_mps=_a(lu),
         line_down_mps=_a(ld),
         line_len=ll,
+        seq_t_s=_a(seq_t),
+        seq_gear=np.ascontiguousarray(seq_g),
         min_time_in_gear_s=float(sched.min_time_in_gear_s),
         min_upshift_mps=float(sched.min_upshift_speed_mph * MPH),
         allow_skips=int(sched.allow_skips),

@@ -1,4 +1,4 @@
-"""The shift-schedule file: fixed, engine-speed (Table 2) or speed–throttle (Figures 13–14)."""
+"""The shift-schedule file: fixed, engine-speed (Table 2), speed–throttle (Figures 13–14) or a gear sequence."""
 
 from __future__ import annotations
 
@@ -72,6 +72,30 @@ class SpeedThrottleSchedule(Spec):
         return self
 
 
+MAX_SEQUENCE = 1_000_000  # gear commands in one sequence (a 1 Hz command over 277 h of cycle)
+
+
+class GearSequence(Spec):
+    """A time-indexed gear command: gear[i] from time_s[i] on (a DP replay, or a test bench's programme).
+
+    Before time_s[0] the gear the run starts in (1st) is held. The schedule's other rules
+    (minimum time in gear, idle and maximum speed) are not applied: the sequence is obeyed as
+    given, within what the gearbox can do (a command changes only between shifts).
+    """
+
+    time_s: list[float] = Field(..., min_length=1, max_length=MAX_SEQUENCE, description="When each command starts, s, strictly increasing")
+    gear: list[int] = Field(..., min_length=1, max_length=MAX_SEQUENCE, description="Gear commanded from that time on, 1-based")
+
+    @model_validator(mode="after")
+    def _check(self):
+        same_length({"time_s": self.time_s, "gear": self.gear})
+        strictly_increasing(self.time_s, "time_s")
+        bad = [g for g in self.gear if not 1 <= g <= 12]
+        if bad:
+            raise ValueError(f"gear {bad[0]} is outside 1–12")
+        return self
+
+
 class Schedule(Spec):
     """A shift schedule file."""
 
@@ -79,7 +103,7 @@ class Schedule(Spec):
     name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="Short name used in output file names")
     description: str = Field("", description="What this schedule is")
     source: str = Field("", description="Where the schedule comes from")
-    kind: Literal["fixed", "engine_speed", "speed_throttle"] = Field(..., description="Which rule decides shifts")
+    kind: Literal["fixed", "engine_speed", "speed_throttle", "gear_sequence"] = Field(..., description="Which rule decides shifts")
     min_time_in_gear_s: float = Field(2.0, ge=0, le=60, description="Anti-hunting: no shift sooner than this after the last one, s")
     min_upshift_speed_mph: float = Field(0.0, ge=0, le=100, description="Never upshift below this vehicle speed, mph")
     allow_skips: bool = Field(False, description="Allow shifts of more than one gear at a time")
@@ -93,13 +117,14 @@ class Schedule(Spec):
     fixed: FixedGear | None = Field(None, description="Parameters of kind fixed")
     engine_speed: EngineSpeedSchedule | None = Field(None, description="Parameters of kind engine_speed")
     speed_throttle: SpeedThrottleSchedule | None = Field(None, description="Parameters of kind speed_throttle")
+    gear_sequence: GearSequence | None = Field(None, description="Parameters of kind gear_sequence")
     derivation: dict | None = Field(None, description="Provenance of a derived schedule (α, vehicle hash, method, points, fit)")
 
     @model_validator(mode="after")
     def _check(self):
         if getattr(self, self.kind) is None:
             raise at_key("kind", f"kind {self.kind} needs a {self.kind}: section")
-        for k in ("fixed", "engine_speed", "speed_throttle"):
+        for k in ("fixed", "engine_speed", "speed_throttle", "gear_sequence"):
             if k != self.kind and getattr(self, k) is not None:
                 raise at_key(k, f"section {k} does not belong to kind {self.kind}")
         return self

@@ -1,7 +1,7 @@
-"""Shift controller: fixed gear, engine-speed schedule (Table 2), speed–throttle lines (§8).
+"""Shift controller: fixed gear, engine-speed schedule (Table 2), speed–throttle lines (§8), gear sequence.
 
 Scalars come in ``ScheduleParams``; its tables are passed as plain arrays (``tables`` below:
-up_radps, down_radps, line_pedal, line_up_mps, line_down_mps, line_len).
+up_radps, down_radps, line_pedal, line_up_mps, line_down_mps, line_len, seq_t_s, seq_gear).
 """
 
 from collections import namedtuple
@@ -12,6 +12,7 @@ from hdpt.model.interp import at, segment
 KIND_FIXED = 0
 KIND_ENGINE_SPEED = 1
 KIND_SPEED_THROTTLE = 2
+KIND_GEAR_SEQUENCE = 3
 
 ScheduleParams = namedtuple(
     "ScheduleParams",
@@ -25,6 +26,8 @@ ScheduleParams = namedtuple(
         "line_up_mps",  # [pair, k] upshift speed
         "line_down_mps",  # [pair, k] downshift speed
         "line_len",
+        "seq_t_s",  # gear_sequence: command start times
+        "seq_gear",  # gear_sequence: commanded gear from each time on, 0-based
         "min_time_in_gear_s",
         "min_upshift_mps",
         "allow_skips",
@@ -48,6 +51,23 @@ def line_speed(pedal_axis, speeds, row, n, pedal):
         i += 1
     f = (pedal - pedal_axis[row, i]) / (pedal_axis[row, i + 1] - pedal_axis[row, i])
     return speeds[row, i] + f * (speeds[row, i + 1] - speeds[row, i])
+
+
+@inlined
+def sequence_gear(seq_t, seq_g, t_s, gear):
+    """The gear a time-indexed sequence commands at ``t_s`` (``gear`` before its first command)."""
+    n = seq_t.shape[0]
+    if n == 0 or t_s < seq_t[0]:
+        return gear
+    lo = 0
+    hi = n
+    while hi - lo > 1:  # the last command that has started
+        mid = (lo + hi) >> 1
+        if seq_t[mid] <= t_s:
+            lo = mid
+        else:
+            hi = mid
+    return seq_g[lo]
 
 
 @inlined
@@ -90,6 +110,9 @@ def target_gear(
     l_up,
     l_down,
     l_len,
+    seq_t,
+    seq_g,
+    t_s,
     gear,
     spd_mps,
     pedal,
@@ -104,13 +127,16 @@ def target_gear(
     wheel_factor,
     frc_road_n,
 ):
-    """The gear to shift to (0-based), or ``gear`` to stay. ``spd_out_radps`` is the gearbox output speed.
+    """The gear to shift to (0-based), or ``gear`` to stay, at time ``t_s``. ``spd_out_radps`` is the
+    gearbox output speed.
 
     ``effs``, ``fl_axis``, ``fl_trq``, ``wheel_factor`` and ``frc_road_n`` feed the grade logic
     (``can_hold``): no upshift into a gear that cannot hold the present speed.
     """
     if p.kind == KIND_FIXED:
         return p.fixed_gear
+    if p.kind == KIND_GEAR_SEQUENCE:
+        return sequence_gear(seq_t, seq_g, t_s, gear)
     if time_in_gear_s < p.min_time_in_gear_s:
         return gear
     sig = spd_engine_radps if p.signal_engine == 1 else spd_turbine_radps

@@ -43,6 +43,6 @@ def controller_step(P, c, m, dt):
         f_grade, f_roll, f_aero = road_load(veh, m[M.spd_vehicle], 0.0, 1.0)
         f_road = f_grade + f_roll + f_aero
     if not shifting:
-        req = wanted_gear(P, gear, m[M.spd_vehicle], m[M.pedal_throttle], m[M.spd_turbine], w_e, c[CTL.time_in_gear], f_road)
+        req = wanted_gear(P, gear, m[M.spd_vehicle], m[M.pedal_throttle], m[M.spd_turbine], w_e, c[CTL.time_in_gear], f_road, m[M.time_s])
     c[CTL.time_in_gear] += dt
     return t_cmd, t_gov, req + 1

@@ -163,8 +163,8 @@ def shift_type(gear, target, throttle, power_on_min_pedal):
 
 
 @inlined
-def wanted_gear(P, gear, v_mps, pedal, w_t, w_e, time_in_gear_s, f_road_n):
-    """The schedule's gear (0-based) for the vehicle at ``v_mps`` in ``gear``: the shift controller's one
+def wanted_gear(P, gear, v_mps, pedal, w_t, w_e, time_in_gear_s, f_road_n, t_s):
+    """The schedule's gear (0-based) for the vehicle at ``v_mps`` in ``gear`` at ``t_s``: the shift controller's one
     question, asked by the kernel (phase 5), by the step choice (``shift_ahead``) and by
     ``hdpt.sim.control`` outside the kernel."""
     sch = P.sch
@@ -179,6 +179,9 @@ def wanted_gear(P, gear, v_mps, pedal, w_t, w_e, time_in_gear_s, f_road_n):
         sch.line_up_mps,
         sch.line_down_mps,
         sch.line_len,
+        sch.seq_t_s,
+        sch.seq_gear,
+        t_s,
         gear,
         v_mps,
         pedal,
@@ -347,7 +350,7 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
         if tgt < 0 or tgt >= gb.ratio.shape[0]:
             tgt = gear
     elif s[S.phase] == PHASE_IN_GEAR:
-        tgt = wanted_gear(P, gear, x[X.spd_vehicle], thr, x[X.spd_turbine], x[X.spd_engine], x[X.time_in_gear], f_road)
+        tgt = wanted_gear(P, gear, x[X.spd_vehicle], thr, x[X.spd_turbine], x[X.spd_engine], x[X.time_in_gear], f_road, t)
     if s[S.phase] == PHASE_IN_GEAR:
         if tgt != gear and coarse:
             x[X.fine_until] = t + dt + 0.5 * P.dt_s
@@ -854,7 +857,7 @@ def steps_to_take(P, x, s, w, k, k1, t):
                 return 1
         elif pos > 0.0:  # still returning
             return 1
-    if shift_ahead(P, x, s, w, m * P.dt_s):
+    if shift_ahead(P, x, s, w, m * P.dt_s, t):
         return 1
     n = m - k % m
     if n > k1 - k:
@@ -863,7 +866,7 @@ def steps_to_take(P, x, s, w, k, k1, t):
 
 
 @compiled
-def shift_ahead(P, x, s, w, horizon_s):
+def shift_ahead(P, x, s, w, horizon_s, t):
     """Would the shift controller command a shift within ``horizon_s``? Asked with the speeds
     extrapolated by the last step's acceleration, so that a shift starts on the fine step where its
     line is crossed rather than up to one long step late."""
@@ -874,7 +877,8 @@ def shift_ahead(P, x, s, w, horizon_s):
     scale = v_p / v if v > 0.1 else 1.0
     gear = s[S.gear]
     f_road = w[LOG.frc_grade_n] + w[LOG.frc_rolling_n] + w[LOG.frc_aero_n]
-    tgt = wanted_gear(P, gear, v_p, x[X.pedal_throttle], x[X.spd_turbine] * scale, x[X.spd_engine] * scale, x[X.time_in_gear] + horizon_s, f_road)
+    w_t, w_e = x[X.spd_turbine] * scale, x[X.spd_engine] * scale
+    tgt = wanted_gear(P, gear, v_p, x[X.pedal_throttle], w_t, w_e, x[X.time_in_gear] + horizon_s, f_road, t + horizon_s)
     return tgt != gear
 
 

@@ -11,6 +11,7 @@ from hdpt._jit_cache import call_rebuilding
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.model.driver import FOOT_BRAKE, FOOT_THROTTLE
 from hdpt.model.gearbox import CL_STROKE, PROFILE_LINE
+from hdpt.model.shift_controller import KIND_FIXED, KIND_GEAR_SEQUENCE
 from hdpt.model.torque_converter import torques
 from hdpt.sim import kernel as K
 from hdpt.sim.layout import A_NEG_MIN0, LOSS_TERMS, SC, XC, S, X, acc_size, block, log_width
@@ -48,7 +49,9 @@ def initial_state(c: Compiled):
     x[X.spd_vehicle] = P.cyc_v_mps[0]
     x[X.sq_tail_s] = -1.0
     x[X.fine_until] = P.t0_s + 1.0  # the first second runs on the fine step (the start settles)
-    g0 = P.sch.fixed_gear if P.sch.kind == 0 else 0
+    g0 = P.sch.fixed_gear if P.sch.kind == KIND_FIXED else 0
+    if P.sch.kind == KIND_GEAR_SEQUENCE and P.sch.seq_t_s[0] <= P.t0_s:
+        g0 = int(P.sch.seq_gear[0])  # the sequence's first command is in force from the start
     s[S.gear] = g0
     s[S.target] = g0
     if P.cyc_v_mps[0] <= 0.0:  # starting at rest: foot on the brake, holding the vehicle

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import yaml
 
 from hdpt import _jit_cache
@@ -440,3 +441,54 @@ def compare(
 
 def _sched_label(cfg: Config) -> str:
     return "derived" if cfg.schedule == "derived" else Path(cfg.schedule).stem
+
+
+# ----------------------------------------------------------------------------- optimal-gears (the DP bound)
+
+
+def optimal_gears_study(
+    vehicle_path: Path,
+    cycle_path: Path,
+    rules,
+    *,
+    alpha_deg: float | None = None,
+    replay: bool = True,
+    lead_s: float = 0.0,
+    stepping: str = "fixed",
+) -> tuple[dict, Schedule]:
+    """The DP bound of ``hdpt.study.optimal`` on one cycle, and its replay in the dynamic kernel.
+
+    Returns the figures (bound, sequence, replay summary) and the ``gear_sequence`` schedule."""
+    import time
+
+    from hdpt.study.optimal import optimal_gears
+
+    ref = VehicleRef.load(vehicle_path)
+    cyc = load_cycle(cycle_path)
+    alpha = ref.vehicle.engine_controller.alpha_deg if alpha_deg is None else alpha_deg
+    t0 = time.perf_counter()
+    sol = optimal_gears(ref.vehicle, cyc, rules)
+    solve_s = time.perf_counter() - t0
+    sched = sol.schedule(ref.vehicle, cyc, lead_s=lead_s)
+    gears = sol.gears
+    out: dict[str, Any] = {
+        "vehicle": ref.vehicle.name,
+        "vehicle_sha256": ref.sha256,
+        "cycle": cyc.name,
+        "rules": asdict(rules),
+        "bound": {
+            "fuel_kg": sol.fuel_kg,
+            "objective_kg": sol.cost_kg,
+            "shift_count": sol.shift_count,
+            "time_in_gear_s": {str(g): float(np.count_nonzero(gears == g) * rules.dt_s) for g in range(1, len(ref.vehicle.gearbox.gears) + 1)},
+            "short_of_trace_s": sol.short_s,
+            "overspeed_s": sol.overspeed_s,
+            "solve_s": solve_s,
+        },
+        "sequence": {"time_s": sched.gear_sequence.time_s, "gear": sched.gear_sequence.gear} if sched.gear_sequence else None,
+    }
+    if replay:
+        task = RunTask(ref, cyc, str(cycle_path), sched, f"{sched.name}.yaml", alpha, stepping)
+        s = simulate_task(task)
+        out["replay"] = {k: s[k] for k in SUMMARY_KEYS} | s["drivability"] | {"alpha_deg": alpha, "stepping": stepping, "lead_s": lead_s}
+    return out, sched
