@@ -649,6 +649,80 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
 
 
 @main.command()
+@click.argument("vehicle", type=click.Path(dir_okay=False))
+@click.option("--cycles", "cycles_text", default="ftp75,us06,udds", show_default=True, help="Comma list of cycles the fuel is summed over.")
+@click.option("--weights", "weights_text", help="One weight per cycle (default equal).")
+@click.option(
+    "--baseline", "baseline_text", default="alpha=40,schedule=baseline_engine_speed", show_default=True, help="What tracking and shifts are held against."
+)
+@click.option("--start", "start_text", default="derived", show_default=True, help="Starting point: alpha=…,schedule=… (speed_throttle or derived), or none.")
+@click.option("--budget", type=int, default=600, show_default=True, help="Evaluations (each drives every cycle).")
+@click.option("--seed", type=int, default=1, show_default=True, help="Random seed: the same seed gives the same result.")
+@click.option("--popsize", type=int, default=4, show_default=True, help="Population per dimension (scipy's popsize).")
+@click.option("--shift-cap", type=float, default=1.2, show_default=True, help="At most this × the baseline's shifts per cycle.")
+@click.option("--quality-weight", type=float, default=0.0, show_default=True, help="Weight of a peak-jerk term (0 = fuel only).")
+@click.option("--out", "out_dir", default="runs/optimize", show_default=True, help="Output folder.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations on this machine (default: all cores).")
+@click.option("--scheduler", help="Run on a Dask cluster instead: tcp://host:8786 or local:N.")
+@click.option(
+    "--stepping",
+    type=click.Choice(["fixed", "adaptive"]),
+    default="adaptive",
+    show_default=True,
+    help="The search's runs (adaptive: about 9× faster, fuel within 0.4 %).",
+)
+def optimize(
+    vehicle, cycles_text, weights_text, baseline_text, start_text, budget, seed, popsize, shift_cap, quality_weight, out_dir, jobs, scheduler, stepping
+):
+    """Optimise α and the speed–throttle lines with differential evolution (docs/model.md §14)."""
+    from pathlib import Path
+
+    from hdpt.io import atomic, plots
+    from hdpt.study import optimize as opt
+    from hdpt.study import runner
+    from hdpt.study.engine import make_engine
+
+    vpath = runner.resolve_file(vehicle, "vehicle")
+    veh = runner.load_vehicle(vpath)
+    cycles = runner.resolve_cycles(cycles_text, vpath)
+    weights = opt.parse_weights(weights_text, len(cycles))
+    base = runner.parse_config(baseline_text, veh, vpath)
+    start = None if start_text == "none" else runner.parse_config(start_text if "=" in start_text else f"schedule={start_text}", veh, vpath)
+    settings = opt.OptimizeSettings(budget, seed, popsize, shift_cap, quality_weight, stepping)
+    settings.check()
+    out = Path(out_dir)
+    atomic.check_writable(out)
+    bar = Progress("optimize", delay_s=0.5, unit="evaluations")
+    engine = make_engine(scheduler, jobs or runner.default_jobs())
+    try:
+        res, best, hist = opt.run_optimization(vpath, cycles, weights, base, start, settings, engine, progress=bar)
+    finally:
+        bar.close()
+        engine.close()
+    sched_path = out / f"{best.name}.yaml"
+    runner.write_schedule(best, sched_path)
+    atomic.write_json(out / "optimize.json", res)
+    obj = res["objective"]
+    png = plots.convergence_figure(res["history"], f"{veh.name}: differential evolution, seed {seed}", out / "convergence.png", obj["start"], obj["baseline"])
+    alpha = res["provenance"]["alpha_deg"]
+    start_obj = _fmt(obj["start"], "{:.5f}")
+    evals = res["provenance"]["evaluations"]
+    click.echo(f"{evals} evaluations in {res['wall_s']:.0f} s; objective {obj['best']:.5f} (start {start_obj}, baseline {obj['baseline']:.5f}); α = {alpha:g}°")
+    rows = []
+    for c, figs in res["cycles"].items():
+        for label in ("baseline", "start", "optimized"):
+            f = figs[label]
+            if f is not None:
+                rows.append(
+                    [c, label, f"{f['fuel_kg']:.4f} kg", str(f["shift_count"]), f"{f['trace_violation_s']:.1f} s", f"{f['speed_error_rms_mps']:.3f} m/s"]
+                )
+    _print_table(["cycle", "schedule", "fuel", "shifts", "outside trace", "RMS error"], rows)
+    click.echo(f"run it with: hdpt run {vehicle} --schedule {sched_path} --alpha {alpha:g}")
+    for p in (sched_path, out / "optimize.json", png):
+        click.echo(f"wrote {p}")
+
+
+@main.command()
 @click.argument("job_file", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", help="Output folder (default: runs/<the job's name>).")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Parallel simulations on this machine (default: all cores).")

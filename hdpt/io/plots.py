@@ -110,6 +110,21 @@ def compare_figure(cmp: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
+def convergence_figure(history: dict, title: str, path: Path, start: float | None = None, baseline: float | None = None) -> Path:
+    """hdpt optimize: the best objective found against the evaluations made."""
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.plot(history["evaluations"], history["best_objective"], lw=1.5, label="best so far")
+    for value, label, style in ((start, "starting point", "--"), (baseline, "baseline", ":")):
+        if value is not None:
+            ax.axhline(value, color="gray", ls=style, lw=1, label=f"{label} ({value:.4f})")
+    ax.set_xlabel("evaluations")
+    ax.set_ylabel("objective (weighted fuel / baseline's + penalties)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 # ----------------------------------------------------------------------------- hdpt plot LOG.mcap
 
 
