@@ -568,6 +568,9 @@ def compare_schedules(
     _print_table(["cycle", "baseline fuel"] + names, rows)
     if any(not r["tracks_as_well_as_baseline"] for r in res["rows"]):
         click.echo("* follows the trace less well than the baseline (more time outside the ±2 mph tolerance): not a fair saving")
+    if "bound" in res:
+        click.echo("least fuel of any gear sequence (DP, quasi-static model; the dp rows are its replay in the dynamic kernel):")
+        click.echo("  " + ", ".join(f"{c} {b['fuel_kg']:.3f} kg ({b['shift_count']} shifts)" for c, b in res["bound"].items()))
     click.echo("drivability (shifts; shift duration p95; |Δa| p95; jerk p95; slip energy):")
     rows = []
     for c in cyc:

@@ -92,11 +92,12 @@ def resolve_cycles(text: str, vehicle_path: Path) -> list[Path]:
 
 @dataclass(frozen=True)
 class Config:
-    """One configuration of a comparison: a name, α and a schedule (a file, or ``derived``)."""
+    """One configuration of a comparison: a name, α and a schedule (a file, ``derived``, or ``dp``: the
+    replay of each cycle's optimal gear sequence, ``hdpt optimal-gears``)."""
 
     name: str
     alpha_deg: float
-    schedule: str  # "derived" or a resolved path
+    schedule: str  # "derived", "dp" or a resolved path
 
 
 def parse_config(text: str, vehicle: Vehicle, vehicle_path: Path) -> Config:
@@ -112,14 +113,14 @@ def parse_config(text: str, vehicle: Vehicle, vehicle_path: Path) -> Config:
     if unknown:
         raise UsageError(f"{text!r}: unknown key {sorted(unknown)[0]!r} (use alpha, schedule, name)")
     if "schedule" not in fields:
-        raise UsageError(f"{text!r}: schedule= is required (a schedule file, a shipped stem, or derived)")
+        raise UsageError(f"{text!r}: schedule= is required (a schedule file, a shipped stem, derived, or dp)")
     alpha = parse_alphas(fields["alpha"])[0] if "alpha" in fields else vehicle.engine_controller.alpha_deg
     sched = fields["schedule"]
-    if sched != "derived":
+    if sched not in ("derived", "dp"):
         p = resolve_file(sched, "schedule", vehicle_path)
         sched = str(p)
         load_schedule(p)  # validate now, before any simulation
-    stem = "derived" if sched == "derived" else Path(sched).stem
+    stem = sched if sched in ("derived", "dp") else Path(sched).stem
     name = fields.get("name") or f"a{alpha:g}_{stem}"
     if not re.match(NAME_PATTERN, name) or name in (".", ".."):
         raise UsageError(f"{text!r}: name {name!r} must be 1–64 letters, digits, '_', '.', '=' or '-' (it becomes part of output file names)")
@@ -368,7 +369,13 @@ def compare(
     progress: Progress | None = None,
     stepping: str = "fixed",
     engine: Engine | None = None,
+    rules=None,
 ) -> dict:
+    """Every configuration on every cycle against the baseline (the paper's Table 3). With a ``dp``
+    configuration the DP bound of each cycle (``rules``: ``GearRules``, default) is reported beside."""
+    from hdpt.study.optimal import GearRules
+
+    rules = rules or GearRules()
     engine = engine or LocalEngine(jobs)
     ref = VehicleRef.load(vehicle_path)
     veh = ref.vehicle
@@ -376,12 +383,21 @@ def compare(
     cyc_names = [c.name for c in cycs]
     configs = [baseline, *candidates]
     scheds = derive_all(ref, sorted({c.alpha_deg for c in configs if c.schedule == "derived"}), settings, engine)
+    bounds = optimal_sequences(veh, cycs, rules) if any(c.schedule == "dp" for c in configs) else {}
+
+    def schedule_of(cfg: Config, cyc: Cycle) -> Schedule:
+        if cfg.schedule == "derived":
+            return scheds[cfg.alpha_deg]
+        if cfg.schedule == "dp":
+            return bounds[cyc.name][1]
+        return load_schedule(cfg.schedule)
+
     tasks = [
         RunTask(
             ref,
             cyc,
             str(c),
-            scheds[cfg.alpha_deg] if cfg.schedule == "derived" else load_schedule(cfg.schedule),
+            schedule_of(cfg, cyc),
             _derived_path(cfg.alpha_deg) if cfg.schedule == "derived" else cfg.schedule,
             cfg.alpha_deg,
             stepping,
@@ -411,6 +427,10 @@ def compare(
         },
         "rows": [],
     }
+    if bounds:
+        out["bound"] = {
+            n: {"fuel_kg": b.fuel_kg, "shift_count": b.shift_count, "short_of_trace_s": b.short_s, "rules": asdict(rules)} for n, (b, _) in bounds.items()
+        }
     for cfg in candidates:
         for n in cyc_names:
             r, b = by[(cfg.name, n)], base_rows[n]
@@ -440,7 +460,18 @@ def compare(
 
 
 def _sched_label(cfg: Config) -> str:
-    return "derived" if cfg.schedule == "derived" else Path(cfg.schedule).stem
+    return cfg.schedule if cfg.schedule in ("derived", "dp") else Path(cfg.schedule).stem
+
+
+def optimal_sequences(vehicle: Vehicle, cycles: list[Cycle], rules) -> dict:
+    """Each cycle's DP solution and its ``gear_sequence`` schedule (quick: numpy, in this process)."""
+    from hdpt.study.optimal import optimal_gears
+
+    out = {}
+    for cyc in cycles:
+        sol = optimal_gears(vehicle, cyc, rules)
+        out[cyc.name] = (sol, sol.schedule(vehicle, cyc))
+    return out
 
 
 # ----------------------------------------------------------------------------- optimal-gears (the DP bound)
