@@ -34,6 +34,8 @@ from hdpt.units import GRAM
 N_ENGINE_GRID = 241  # engine speeds tried between idle and high idle (the exact root is interpolated)
 PENALTY_SHORT_KGPS = 0.1  # DP penalty on a point whose gear falls short of the trace (more than any fuel flow)
 PENALTY_OVERSPEED_KGPS = 1.0  # ... and on one whose gear would overspeed the engine
+BLOCK_CELLS = 2**20  # (interval, gear, engine speed) cells priced at once: about 8 MB per temporary array
+MAX_DP_BYTES = 256 * 2**20  # the DP's back-pointers: refuse a cycle × rules that would need more
 STANDSTILL_MPS = 0.05  # an interval with both ends below this is spent standing
 
 
@@ -171,31 +173,9 @@ def _input_torque(t_out, ratio, eff):
     return np.where(t_out >= 0.0, t_out / (ratio * eff), t_out * eff / ratio)
 
 
-def quasi_static_costs(vehicle: Vehicle, cycle: Cycle, rules: GearRules) -> Costs:
-    """The cost of every interval of the trace in every gear (docs/model.md §13)."""
-    ng = len(vehicle.gearbox.gears)
-    rules.check(ng)
-    eng, tc, veh = engine_params(vehicle), converter_params(vehicle), vehicle_params(vehicle)
-    gb = gearbox_params(vehicle, 1e-3)
-    grid_t, v, grade = resample(cycle, rules.dt_s)
-    dt = rules.dt_s
-    v_mid = 0.5 * (v[1:] + v[:-1])
-    acc = (v[1:] - v[:-1]) / dt
-    gr = 0.5 * (grade[1:] + grade[:-1])
-    th = np.arctan(gr)
-    moving = (v[1:] > STANDSTILL_MPS) | (v[:-1] > STANDSTILL_MPS)
-    mg = veh.mass_kg * veh.gravity_mps2
-    r, i_f = veh.wheel_radius_m, veh.final_ratio
-    f_road = mg * np.sin(th) + np.where(moving, mg * veh.crr * np.cos(th), 0.0) + 0.5 * veh.rho_air * veh.cda_m2 * v_mid * np.abs(v_mid)
-    m_v = veh.mass_kg + veh.wheel_inertia_kgm2 / (r * r)
-    ratios = np.asarray(gb.ratio)
-    g_sp = ratios[None, :] * i_f / r  # turbine speed per vehicle speed
-    f_w = (m_v + tc.turbine_inertia_kgm2 * g_sp**2) * acc[:, None] + f_road[:, None]
-    f_w = np.where(moving[:, None], f_w, np.minimum(f_w, 0.0))  # standing: the brake holds
-    t_out = _input_torque(f_w * r, i_f, veh.final_eff)
-    t_t_req = _input_torque(t_out, ratios[None, :], np.asarray(gb.efficiency)[None, :])  # (K, G)
-    w_t = g_sp * v_mid[:, None]
-
+def _price(eng, tc, w_t: np.ndarray, t_t_req: np.ndarray):
+    """Fuel flow, engine speed and torque of each (interval, gear) of a block, and whether the gear
+    falls short of the demand or overspeeds (arrays of shape (k, G); a (k, G, N) grid inside)."""
     w_e = np.linspace(eng.spd_idle_radps, eng.spd_max_radps, N_ENGINE_GRID)  # (N,)
     W_t = w_t[:, :, None]
     W_e = w_e[None, None, :]
@@ -249,6 +229,38 @@ def quasi_static_costs(vehicle: Vehicle, cycle: Cycle, rules: GearRules) -> Cost
     fuel = np.where(short, q_full, np.where(in_range, best, 0.0))
     w_best = np.where(short, w_full, w_best)
     te_best = np.where(short, t_fl, te_best)
+    return fuel, w_best, te_best, short, in_range, frac_met
+
+
+def quasi_static_costs(vehicle: Vehicle, cycle: Cycle, rules: GearRules) -> Costs:
+    """The cost of every interval of the trace in every gear (docs/model.md §13)."""
+    ng = len(vehicle.gearbox.gears)
+    rules.check(ng)
+    eng, tc, veh = engine_params(vehicle), converter_params(vehicle), vehicle_params(vehicle)
+    gb = gearbox_params(vehicle, 1e-3)
+    grid_t, v, grade = resample(cycle, rules.dt_s)
+    dt = rules.dt_s
+    v_mid = 0.5 * (v[1:] + v[:-1])
+    acc = (v[1:] - v[:-1]) / dt
+    gr = 0.5 * (grade[1:] + grade[:-1])
+    th = np.arctan(gr)
+    moving = (v[1:] > STANDSTILL_MPS) | (v[:-1] > STANDSTILL_MPS)
+    mg = veh.mass_kg * veh.gravity_mps2
+    r, i_f = veh.wheel_radius_m, veh.final_ratio
+    f_road = mg * np.sin(th) + np.where(moving, mg * veh.crr * np.cos(th), 0.0) + 0.5 * veh.rho_air * veh.cda_m2 * v_mid * np.abs(v_mid)
+    m_v = veh.mass_kg + veh.wheel_inertia_kgm2 / (r * r)
+    ratios = np.asarray(gb.ratio)
+    g_sp = ratios[None, :] * i_f / r  # turbine speed per vehicle speed
+    f_w = (m_v + tc.turbine_inertia_kgm2 * g_sp**2) * acc[:, None] + f_road[:, None]
+    f_w = np.where(moving[:, None], f_w, np.minimum(f_w, 0.0))  # standing: the brake holds
+    t_out = _input_torque(f_w * r, i_f, veh.final_eff)
+    t_t_req = _input_torque(t_out, ratios[None, :], np.asarray(gb.efficiency)[None, :])  # (K, G)
+    w_t = g_sp * v_mid[:, None]
+
+    # priced in blocks of intervals: the engine-speed grid makes a (block, G, N) array per quantity
+    block = max(1, BLOCK_CELLS // (ng * N_ENGINE_GRID))
+    parts = [_price(eng, tc, w_t[k : k + block], t_t_req[k : k + block]) for k in range(0, len(w_t), block)]
+    fuel, w_best, te_best, short, in_range, frac_met = (np.concatenate([p[i] for p in parts]) for i in range(6))
     penalty = np.where(short, PENALTY_SHORT_KGPS * (2.0 - frac_met), np.where(in_range, 0.0, PENALTY_OVERSPEED_KGPS))
     if rules.standstill_gear > 0:
         standing = ~moving
@@ -264,6 +276,16 @@ def quasi_static_costs(vehicle: Vehicle, cycle: Cycle, rules: GearRules) -> Cost
 
 def _min_intervals(rules: GearRules) -> int:
     return int(math.ceil(rules.min_time_in_gear_s / rules.dt_s - 1e-9))
+
+
+def check_size(n_intervals: int, n_gears: int, rules: GearRules) -> None:
+    """Refuse a problem whose back-pointers would not fit in MAX_DP_BYTES (before any work)."""
+    need = n_intervals * n_gears * (_min_intervals(rules) + 1) * 2
+    if need > MAX_DP_BYTES:
+        raise UsageError(
+            f"the DP over {n_intervals} intervals × {n_gears} gears × {_min_intervals(rules) + 1} time-in-gear states needs "
+            f"{need / 2**20:.0f} MiB, over the limit of {MAX_DP_BYTES / 2**20:.0f} MiB: use a shorter cycle or a shorter minimum time in gear"
+        )
 
 
 def solve(costs: Costs, rules: GearRules, start_gear: int = 1) -> Solution:
@@ -283,11 +305,12 @@ def solve(costs: Costs, rules: GearRules, start_gear: int = 1) -> Solution:
     adjacent = (step == 1) if not rules.allow_skips else (step >= 1)
     V = np.full((G, nd), np.inf)
     V[start_gear - 1, D] = fuel[0, start_gear - 1]
-    back = np.zeros((K, G, nd), dtype=np.int32)  # previous state, as g * nd + d
-    idx = (gi[:, None] * nd + np.arange(nd)[None, :]).astype(np.int32)
+    check_size(K, G, rules)
+    back = np.zeros((K, G, nd), dtype=np.int16)  # previous state, as g * nd + d (< 12 × 61)
+    idx = (gi[:, None] * nd + np.arange(nd)[None, :]).astype(np.int16)
     for k in range(1, K):
         Vn = np.full((G, nd), np.inf)
-        bn = np.zeros((G, nd), dtype=np.int32)
+        bn = np.zeros((G, nd), dtype=np.int16)
         if D == 0:
             Vn[:, 0], bn[:, 0] = V[:, 0], idx[:, 0]
         else:
@@ -344,4 +367,6 @@ def gears_of_log(costs: Costs, t_s: np.ndarray, gear: np.ndarray) -> np.ndarray:
 
 def optimal_gears(vehicle: Vehicle, cycle: Cycle, rules: GearRules | None = None) -> Solution:
     rules = rules or GearRules()
+    rules.check(len(vehicle.gearbox.gears))
+    check_size(int((cycle.time_s[-1] - cycle.time_s[0]) / rules.dt_s), len(vehicle.gearbox.gears), rules)
     return solve(quasi_static_costs(vehicle, cycle, rules), rules)

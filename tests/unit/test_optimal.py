@@ -144,3 +144,12 @@ def test_bad_rules_are_refused():
     for rules in (O.GearRules(min_time_in_gear_s=-1), O.GearRules(shift_cost_g=math.nan), O.GearRules(standstill_gear=9), O.GearRules(dt_s=0.0)):
         with pytest.raises(UsageError):
             rules.check(4)
+
+
+def test_a_problem_too_large_for_memory_is_refused_before_any_work():
+    from hdpt.errors import UsageError
+
+    v = make_vehicle()
+    cyc = make_cycle([0, 900_000], [10.0, 10.0])  # 250 h at 1 s intervals, 61 time-in-gear states
+    with pytest.raises(UsageError, match="MiB"):
+        O.optimal_gears(v, cyc, O.GearRules(min_time_in_gear_s=60))

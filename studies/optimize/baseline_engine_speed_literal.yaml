@@ -1,4 +1,4 @@
-# yaml-language-server: $schema=../schemas/schedule.schema.json
+# yaml-language-server: $schema=../../schemas/schedule.schema.json
 schema_version: 1
 name: baseline_engine_speed_literal
 description: >-
