@@ -138,6 +138,9 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
 
         raise UsageError("--dt-long-ms is adaptive stepping's long step: give --stepping adaptive with it")
     inputs = api.load_inputs(vehicle, cycle, schedule)
+    made_for = (inputs.schedule.derivation or {}).get("cycle") if inputs.schedule.kind == "gear_sequence" else None
+    if made_for and made_for != inputs.cycle.name:
+        click.echo(f"warning: schedule {inputs.schedule.name} is a gear sequence for cycle {made_for}, driven here on {inputs.cycle.name}", err=True)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
         out = api.run(
@@ -569,7 +572,7 @@ def compare_schedules(
     if any(not r["tracks_as_well_as_baseline"] for r in res["rows"]):
         click.echo("* follows the trace less well than the baseline (more time outside the ±2 mph tolerance): not a fair saving")
     if "bound" in res:
-        click.echo("least fuel of any gear sequence (DP, quasi-static model; the dp rows are its replay in the dynamic kernel):")
+        click.echo("least fuel of any gear sequence (DP, quasi-static model on the exact trace; the dp rows are its replay in the dynamic kernel):")
         click.echo("  " + ", ".join(f"{c} {b['fuel_kg']:.3f} kg ({b['shift_count']} shifts)" for c, b in res["bound"].items()))
     click.echo("drivability (shifts; shift duration p95; |Δa| p95; jerk p95; slip energy):")
     rows = []
@@ -635,7 +638,8 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
         click.echo(json.dumps(res, indent=1))
     else:
         b = res["bound"]
-        click.echo(f"{res['vehicle']} on {res['cycle']}: least fuel of any gear sequence (quasi-static) {b['fuel_kg']:.4f} kg, {b['shift_count']} shifts")
+        click.echo(f"{res['vehicle']} on {res['cycle']}: least fuel of any gear sequence {b['fuel_kg']:.4f} kg, {b['shift_count']} shifts")
+        click.echo("  (quasi-static model on the exact trace; a dynamic run that rounds off the trace within its tolerance can burn less)")
         click.echo(f"  rules: ≥ {rules.min_time_in_gear_s:g} s in gear, {rules.shift_cost_g:g} g per shift, standstill gear {rules.standstill_gear or 'any'}")
         click.echo("  time in gear: " + ", ".join(f"{g}: {t:.0f} s" for g, t in b["time_in_gear_s"].items()))
         if b["short_of_trace_s"] or b["overspeed_s"]:
@@ -644,7 +648,7 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
         if "replay" in res:
             r = res["replay"]
             click.echo(
-                f"replayed in the dynamic kernel: {r['fuel_kg']:.4f} kg, {r['shift_count']} shifts, "
+                f"replayed in the dynamic kernel at α = {r['alpha_deg']:g}°: {r['fuel_kg']:.4f} kg, {r['shift_count']} shifts, "
                 f"RMS speed error {r['speed_error_rms_mps']:.3f} m/s, {r['trace_violation_s']:.1f} s outside the trace tolerance"
             )
         click.echo(f"wrote {out / f'{stem}.json'}")
@@ -672,7 +676,7 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
     type=click.Choice(["fixed", "adaptive"]),
     default="adaptive",
     show_default=True,
-    help="The search's runs (adaptive: about 9× faster, fuel within 0.4 %).",
+    help="The search's runs (adaptive: about 9× faster, fuel about 0.5 % above the fixed step; the report re-runs on the fixed step).",
 )
 def optimize(
     vehicle, cycles_text, weights_text, baseline_text, start_text, budget, seed, popsize, shift_cap, quality_weight, out_dir, jobs, scheduler, stepping
@@ -719,8 +723,12 @@ def optimize(
                 rows.append(
                     [c, label, f"{f['fuel_kg']:.4f} kg", str(f["shift_count"]), f"{f['trace_violation_s']:.1f} s", f"{f['speed_error_rms_mps']:.3f} m/s"]
                 )
+    click.echo(f"the cycles on the fixed step (the search ran on {res['search_stepping']} stepping):")
     _print_table(["cycle", "schedule", "fuel", "shifts", "outside trace", "RMS error"], rows)
-    click.echo(f"run it with: hdpt run {vehicle} --schedule {sched_path} --alpha {alpha:g}")
+    if obj["start"] is not None and obj["start"] > obj["baseline"]:
+        click.echo("(the start's objective is above the baseline's where it breaks a constraint: tracking, RMS error or the shift cap)")
+    click.echo(f"run it with: hdpt run {vehicle} --cycle {cycles[0].stem} --schedule {sched_path} --alpha {alpha:g}")
+    click.echo(f"or compare: hdpt compare-schedules {vehicle} --cycles {cycles_text} --candidate alpha={alpha:g},schedule={sched_path}")
     for p in (sched_path, out / "optimize.json", png):
         click.echo(f"wrote {p}")
 

@@ -46,9 +46,9 @@ def _bounds(p: dict[str, Any]) -> str:
     for key, sym in (("minimum", "≥"), ("exclusiveMinimum", ">"), ("maximum", "≤"), ("exclusiveMaximum", "<")):
         if key in src:
             out.append(f"{sym} {src[key]:g}")
-    for key, sym in (("minItems", "items ≥"), ("maxItems", "items ≤"), ("minLength", "length ≥"), ("maxLength", "length ≤")):
+    for key, fmt in (("minItems", "at least {} items"), ("maxItems", "at most {} items"), ("minLength", "length ≥ {}"), ("maxLength", "length ≤ {}")):
         if key in src:
-            out.append(f"{sym} {src[key]}")
+            out.append(fmt.format(src[key]))
     if "pattern" in src:
         out.append(f"pattern `{src['pattern']}`")
     return ", ".join(out)

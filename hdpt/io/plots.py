@@ -114,9 +114,16 @@ def convergence_figure(history: dict, title: str, path: Path, start: float | Non
     """hdpt optimize: the best objective found against the evaluations made."""
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.plot(history["evaluations"], history["best_objective"], lw=1.5, label="best so far")
-    for value, label, style in ((start, "starting point", "--"), (baseline, "baseline", ":")):
+    best = min(history["best_objective"]) if history["best_objective"] else None
+    top = None
+    if best is not None and baseline is not None and baseline > best:
+        span = baseline - best  # the interesting part: between the best found and the baseline
+        top = baseline + 0.35 * span
+        ax.set_ylim(best - 0.15 * span, top)
+    for value, label, style in ((start, "starting schedule", "--"), (baseline, "baseline", ":")):
         if value is not None:
-            ax.axhline(value, color="gray", ls=style, lw=1, label=f"{label} ({value:.4f})")
+            off = " (above the axis)" if top is not None and value > top else ""
+            ax.axhline(value, color="gray", ls=style, lw=1, label=f"{label} ({value:.4f}){off}")
     ax.set_xlabel("evaluations")
     ax.set_ylabel("objective (weighted fuel / baseline's + penalties)")
     ax.set_title(title)

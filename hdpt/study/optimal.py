@@ -110,6 +110,9 @@ class Solution:
             gear_sequence={"time_s": [round(t, 6) for t in times], "gear": [int(g[k]) for k in idx]},
             derivation={
                 "method": "dynamic programming over the gear sequence (docs/model.md §13)",
+                "vehicle": vehicle.name,
+                "cycle": cycle.name,
+                "note": f"a gear sequence for cycle {cycle.name} only: on another cycle its gears come at the wrong times",
                 "quasi_static_fuel_kg": self.fuel_kg,
                 "shift_count": self.shift_count,
                 "min_time_in_gear_s": self.rules.min_time_in_gear_s,

@@ -309,7 +309,14 @@ def run_optimization(
         tasks = [runner.RunTask(ref, c, p, sched, cfg.schedule, cfg.alpha_deg, settings.stepping) for c, p in cycles]
         return engine.map(runner._run_task, tasks)
 
+    def fixed_step(entries: list[tuple[Schedule, float]]) -> list[list[dict]]:
+        """The report's runs: each (schedule, α) on every cycle on the fixed step."""
+        tasks = [runner.RunTask(ref, c, p, sch, sch.name, a, "fixed") for sch, a in entries for c, p in cycles]
+        flat = engine.map(runner._run_task, tasks)
+        return [flat[k * len(cycles) : (k + 1) * len(cycles)] for k in range(len(entries))]
+
     check_budget(settings, len(space.bounds))
+    base_sched = None if baseline.schedule == "derived" else runner.load_schedule(baseline.schedule)
     sched0 = None
     if start is not None and start.schedule != "derived":
         sched0 = runner.load_schedule(start.schedule)
@@ -349,15 +356,24 @@ def run_optimization(
         "x": [float(v) for v in x],
     }
     best = space.schedule(x, f"{ref.vehicle.name}-optimized", settings, provenance)
-    best_figs = engine.map(runner._run_task, [runner.RunTask(ref, c, p, best, best.name, float(x[0]), settings.stepping) for c, p in cycles])
+    # the report: baseline, start and best on the fixed step (the search's stepping may differ)
+    if base_sched is None:
+        base_sched = runner.derive_all(ref, [baseline.alpha_deg], DeriveSettings(), engine)[baseline.alpha_deg]
+    entries = [(base_sched, baseline.alpha_deg), (best, float(x[0]))] + ([(sched0, start.alpha_deg)] if sched0 is not None and start is not None else [])
+    rep_figs = fixed_step(entries)
+    base_r, best_r = rep_figs[0], rep_figs[1]
+    start_r = rep_figs[2] if len(rep_figs) > 2 else None
     out: dict[str, Any] = {
         "vehicle": ref.vehicle.name,
         "provenance": provenance,
         "wall_s": wall_s,
+        # the objective as the search saw it (its stepping); the cycles' figures on the fixed step
         "objective": {"best": fun, "start": objective.score(start_figs) if start_figs else None, "baseline": objective.score(base_figs)},
+        "search_stepping": settings.stepping,
+        "report_stepping": "fixed",
         "cycles": {
-            n: {"baseline": _keep(b), "start": _keep(s0) if start_figs else None, "optimized": _keep(o)}
-            for n, b, s0, o in zip(cycle_names, base_figs, start_figs or [None] * len(cycles), best_figs)
+            n: {"baseline": _keep(b), "start": _keep(s0) if start_r else None, "optimized": _keep(o)}
+            for n, b, s0, o in zip(cycle_names, base_r, start_r or [{}] * len(cycles), best_r)
         },
         "history": {"evaluations": hist.evaluations, "best_objective": hist.best},
     }

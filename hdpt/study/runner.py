@@ -501,6 +501,8 @@ def optimal_gears_study(
     sol = optimal_gears(ref.vehicle, cyc, rules)
     solve_s = time.perf_counter() - t0
     sched = sol.schedule(ref.vehicle, cyc, lead_s=lead_s)
+    assert sched.derivation is not None
+    sched.derivation["vehicle_sha256"] = ref.sha256
     gears = sol.gears
     out: dict[str, Any] = {
         "vehicle": ref.vehicle.name,

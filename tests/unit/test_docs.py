@@ -23,7 +23,7 @@ def _sections() -> set[str]:
 
 def test_every_citation_of_the_manual_names_one_of_its_sections():
     sections = _sections()
-    assert sections == {str(n) for n in range(1, 14)}
+    assert sections == {str(n) for n in range(1, 15)}
     cited = {}
     for path in [*(ROOT / "hdpt").rglob("*.py"), *(ROOT / "tests").rglob("*.py"), ROOT / "README.md"]:
         for n in re.findall(r"docs/model\.md §(\d+)", path.read_text()):
