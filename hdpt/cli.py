@@ -384,11 +384,11 @@ def derive_schedule(vehicle, alpha_text, output, plots_dir, method, acceleration
     from hdpt.config import load_vehicle, resolve_file
     from hdpt.io import plots
     from hdpt.study.derive import derive
-    from hdpt.study.runner import parse_alphas, write_schedule
+    from hdpt.study.runner import one_alpha, write_schedule
 
     vpath = resolve_file(vehicle, "vehicle")
     veh = load_vehicle(vpath)
-    alpha = parse_alphas(alpha_text)[0] if alpha_text else veh.engine_controller.alpha_deg
+    alpha = one_alpha(alpha_text) if alpha_text else veh.engine_controller.alpha_deg
     s = _settings(method, accelerations, hysteresis_mph, min_upshift_mph)
     out = Path(output)
     pdir = Path(plots_dir) if plots_dir else out.parent
@@ -623,7 +623,7 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
     vpath = resolve_file(vehicle, "vehicle")
     veh = load_vehicle(vpath)
     cpath = resolve_file(cycle_ref or veh.default_cycle, "cycle", vpath)
-    alpha = runner.parse_alphas(alpha_text)[0] if alpha_text else None
+    alpha = runner.one_alpha(alpha_text) if alpha_text else None
     if not (math.isfinite(lead_s) and 0 <= lead_s <= 5):
         raise UsageError(f"--lead-s {lead_s:g}: must lie within 0–5 s")
     rules = GearRules(min_time_in_gear_s, shift_cost_g, allow_skips, standstill_gear)
@@ -631,7 +631,7 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
     out = Path(out_dir)
     atomic.check_writable(out)
     res, sched = runner.optimal_gears_study(vpath, cpath, rules, alpha_deg=alpha, replay=not no_replay, lead_s=lead_s)
-    stem = f"{res['vehicle']}-{res['cycle']}-dp"
+    stem = f"{res['vehicle']}-{res['cycle']}-dp" + rules.suffix() + (f"-lead{lead_s:g}s" if lead_s else "")
     runner.write_schedule(sched, out / f"{stem}.yaml")
     atomic.write_json(out / f"{stem}.json", res)
     if as_json:
@@ -695,6 +695,11 @@ def optimize(
     weights = opt.parse_weights(weights_text, len(cycles))
     base = runner.parse_config(baseline_text, veh, vpath)
     start = None if start_text == "none" else runner.parse_config(start_text if "=" in start_text else f"schedule={start_text}", veh, vpath)
+    for what, cfg in (("--baseline", base), ("--start", start)):
+        if cfg is not None and cfg.schedule == "dp":
+            from hdpt.errors import UsageError
+
+            raise UsageError(f"{what}: schedule=dp (a gear sequence per cycle) cannot be {what[2:]} of optimize; give a schedule file or derived")
     settings = opt.OptimizeSettings(budget, seed, popsize, shift_cap, quality_weight, stepping)
     settings.check()
     out = Path(out_dir)
@@ -727,7 +732,10 @@ def optimize(
     _print_table(["cycle", "schedule", "fuel", "shifts", "outside trace", "RMS error"], rows)
     if obj["start"] is not None and obj["start"] > obj["baseline"]:
         click.echo("(the start's objective is above the baseline's where it breaks a constraint: tracking, RMS error or the shift cap)")
-    click.echo(f"run it with: hdpt run {vehicle} --cycle {cycles[0].stem} --schedule {sched_path} --alpha {alpha:g}")
+    if res["provenance"]["result"].startswith("the starting"):
+        click.echo("no point the search evaluated scored better than the starting schedule: it is written as the result")
+    first_cycle = cycles_text.split(",")[0].strip()
+    click.echo(f"run it with: hdpt run {vehicle} --cycle {first_cycle} --schedule {sched_path} --alpha {alpha:g}")
     click.echo(f"or compare: hdpt compare-schedules {vehicle} --cycles {cycles_text} --candidate alpha={alpha:g},schedule={sched_path}")
     for p in (sched_path, out / "optimize.json", png):
         click.echo(f"wrote {p}")

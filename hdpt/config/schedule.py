@@ -90,9 +90,9 @@ class GearSequence(Spec):
     def _check(self):
         same_length({"time_s": self.time_s, "gear": self.gear})
         strictly_increasing(self.time_s, "time_s")
-        bad = [g for g in self.gear if not 1 <= g <= 12]
+        bad = [k for k, g in enumerate(self.gear) if not 1 <= g <= 12]
         if bad:
-            raise ValueError(f"gear {bad[0]} is outside 1–12")
+            raise at_key(f"gear.{bad[0]}", f"gear {self.gear[bad[0]]} is outside 1–12")
         return self
 
 

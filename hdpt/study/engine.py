@@ -180,6 +180,7 @@ class DaskEngine:
         return len(self.client.scheduler_info().get("workers", {}))
 
     def close(self) -> None:
+        _quiet_shutdown()
         with contextlib.suppress(Exception):
             self.client.close()
         if self._cluster is not None:
@@ -216,12 +217,24 @@ class DaskEngine:
                 if progress:
                     progress(finished, len(items))
         except (Interrupted, KeyboardInterrupt):
-            self.client.cancel(futures)
+            _quiet_shutdown()  # Dask's event loop may log a cancelled callback's traceback while it stops
+            with contextlib.suppress(Exception):
+                self.client.cancel(futures)
             raise _interrupted(finished, len(items)) from None
         except HdptError:
             self.client.cancel(futures)
             raise
         return out
+
+
+def _quiet_shutdown() -> None:
+    """Silence Dask's and tornado's loggers for the rest of an interrupted command: what they log while
+    the cluster stops (a cancelled callback racing the shutdown) is no news to the user, and a
+    traceback on the terminal would read as a crash."""
+    import logging
+
+    for name in ("distributed", "tornado", "tornado.application", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 def _connect(distributed, address: str, timeout_s: float):

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hdpt import stop
 from hdpt.compile import converter_params, engine_params, gearbox_params, vehicle_params
 from hdpt.config import Cycle, Schedule, Vehicle
 from hdpt.errors import UsageError
@@ -48,6 +49,22 @@ class GearRules:
     allow_skips: bool = False
     standstill_gear: int = 1  # gear while standing (1-based; 0 = any)
     dt_s: float = 1.0  # the trace's resampling interval
+
+    def suffix(self) -> str:
+        """What an output name adds for rules other than the defaults (so they never overwrite each other)."""
+        d = GearRules()
+        parts = []
+        if self.min_time_in_gear_s != d.min_time_in_gear_s:
+            parts.append(f"-mt{self.min_time_in_gear_s:g}s")
+        if self.shift_cost_g != d.shift_cost_g:
+            parts.append(f"-sc{self.shift_cost_g:g}g")
+        if self.allow_skips:
+            parts.append("-skips")
+        if self.standstill_gear != d.standstill_gear:
+            parts.append(f"-ss{self.standstill_gear}")
+        if self.dt_s != d.dt_s:
+            parts.append(f"-dt{self.dt_s:g}s")
+        return "".join(parts)
 
     def check(self, n_gears: int) -> None:
         if not (math.isfinite(self.min_time_in_gear_s) and 0 <= self.min_time_in_gear_s <= 60):
@@ -262,7 +279,10 @@ def quasi_static_costs(vehicle: Vehicle, cycle: Cycle, rules: GearRules) -> Cost
 
     # priced in blocks of intervals: the engine-speed grid makes a (block, G, N) array per quantity
     block = max(1, BLOCK_CELLS // (ng * N_ENGINE_GRID))
-    parts = [_price(eng, tc, w_t[k : k + block], t_t_req[k : k + block]) for k in range(0, len(w_t), block)]
+    parts = []
+    for k in range(0, len(w_t), block):
+        stop.check()  # a stop request (SIGTERM) is honoured between blocks
+        parts.append(_price(eng, tc, w_t[k : k + block], t_t_req[k : k + block]))
     fuel, w_best, te_best, short, in_range, frac_met = (np.concatenate([p[i] for p in parts]) for i in range(6))
     penalty = np.where(short, PENALTY_SHORT_KGPS * (2.0 - frac_met), np.where(in_range, 0.0, PENALTY_OVERSPEED_KGPS))
     if rules.standstill_gear > 0:
@@ -312,6 +332,8 @@ def solve(costs: Costs, rules: GearRules, start_gear: int = 1) -> Solution:
     back = np.zeros((K, G, nd), dtype=np.int16)  # previous state, as g * nd + d (< 12 × 61)
     idx = (gi[:, None] * nd + np.arange(nd)[None, :]).astype(np.int16)
     for k in range(1, K):
+        if k % 4096 == 0:
+            stop.check()
         Vn = np.full((G, nd), np.inf)
         bn = np.zeros((G, nd), dtype=np.int16)
         if D == 0:

@@ -334,12 +334,18 @@ def run_optimization(
     x, fun, evals, hist = optimize(objective, x0, lambda fn, xs: engine.map(fn, xs), progress)
     wall_s = time.perf_counter() - t0
     cycle_names = [c.name for c, _ in cycles]
+    start_obj = objective.score(start_figs) if start_figs else None
+    # the start enters the search as its nearest point in the box, which can score worse than the
+    # start itself: if no point beat the start, the start is the result
+    kept_start = start_obj is not None and start_obj <= fun
+    alpha_best = float(start.alpha_deg) if kept_start and start is not None else float(x[0])
     provenance = {
         "method": "scipy.optimize.differential_evolution over α and the speed–throttle lines (docs/model.md §14)",
         "hdpt_version": __version__,
         "vehicle": ref.vehicle.name,
         "vehicle_sha256": ref.sha256,
-        "alpha_deg": round(float(x[0]), 4),
+        "alpha_deg": round(alpha_best, 4),
+        "result": "the starting schedule: no point the search evaluated scored better" if kept_start else "the best point the search evaluated",
         "cycles": cycle_names,
         "weights": weights,
         "objective": fun,
@@ -356,10 +362,18 @@ def run_optimization(
         "x": [float(v) for v in x],
     }
     best = space.schedule(x, f"{ref.vehicle.name}-optimized", settings, provenance)
+    if kept_start and sched0 is not None:
+        best = sched0.model_copy(
+            update={
+                "name": best.name,
+                "derivation": provenance,
+                "description": f"{sched0.description} (kept by hdpt optimize: nothing it evaluated scored better)".strip(),
+            }
+        )
     # the report: baseline, start and best on the fixed step (the search's stepping may differ)
     if base_sched is None:
         base_sched = runner.derive_all(ref, [baseline.alpha_deg], DeriveSettings(), engine)[baseline.alpha_deg]
-    entries = [(base_sched, baseline.alpha_deg), (best, float(x[0]))] + ([(sched0, start.alpha_deg)] if sched0 is not None and start is not None else [])
+    entries = [(base_sched, baseline.alpha_deg), (best, alpha_best)] + ([(sched0, start.alpha_deg)] if sched0 is not None and start is not None else [])
     rep_figs = fixed_step(entries)
     base_r, best_r = rep_figs[0], rep_figs[1]
     start_r = rep_figs[2] if len(rep_figs) > 2 else None
@@ -368,7 +382,12 @@ def run_optimization(
         "provenance": provenance,
         "wall_s": wall_s,
         # the objective as the search saw it (its stepping); the cycles' figures on the fixed step
-        "objective": {"best": fun, "start": objective.score(start_figs) if start_figs else None, "baseline": objective.score(base_figs)},
+        "objective": {
+            "best": min(fun, start_obj) if start_obj is not None else fun,
+            "search_best": fun,
+            "start": start_obj,
+            "baseline": objective.score(base_figs),
+        },
         "search_stepping": settings.stepping,
         "report_stepping": "fixed",
         "cycles": {

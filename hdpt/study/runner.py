@@ -83,6 +83,14 @@ def parse_alphas(text: str) -> list[float]:
     return alphas
 
 
+def one_alpha(text: str) -> float:
+    """``--alpha`` of a command that takes one value."""
+    alphas = parse_alphas(text)
+    if len(alphas) != 1:
+        raise UsageError(f"--alpha {text}: this command takes one value of α")
+    return alphas[0]
+
+
 def resolve_cycles(text: str, vehicle_path: Path) -> list[Path]:
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
@@ -114,13 +122,18 @@ def parse_config(text: str, vehicle: Vehicle, vehicle_path: Path) -> Config:
         raise UsageError(f"{text!r}: unknown key {sorted(unknown)[0]!r} (use alpha, schedule, name)")
     if "schedule" not in fields:
         raise UsageError(f"{text!r}: schedule= is required (a schedule file, a shipped stem, derived, or dp)")
-    alpha = parse_alphas(fields["alpha"])[0] if "alpha" in fields else vehicle.engine_controller.alpha_deg
+    alphas = parse_alphas(fields["alpha"]) if "alpha" in fields else [vehicle.engine_controller.alpha_deg]
+    if len(alphas) != 1:
+        raise UsageError(f"{text!r}: one α per configuration (give one configuration per α)")
+    alpha = alphas[0]
     sched = fields["schedule"]
     if sched not in ("derived", "dp"):
         p = resolve_file(sched, "schedule", vehicle_path)
         sched = str(p)
         load_schedule(p)  # validate now, before any simulation
     stem = sched if sched in ("derived", "dp") else Path(sched).stem
+    if "name" in fields and not fields["name"]:
+        raise UsageError(f"{text!r}: name= is empty")
     name = fields.get("name") or f"a{alpha:g}_{stem}"
     if not re.match(NAME_PATTERN, name) or name in (".", ".."):
         raise UsageError(f"{text!r}: name {name!r} must be 1–64 letters, digits, '_', '.', '=' or '-' (it becomes part of output file names)")

@@ -104,3 +104,33 @@ def test_a_gear_sequence_naming_a_missing_gear_is_a_config_error(tmp_path):
     p.write_text("schema_version: 1\nname: seq\nkind: gear_sequence\ngear_sequence:\n  time_s: [0, 5, 5]\n  gear: [1, 2, 3]\n")
     r = CliRunner().invoke(main, ["validate", str(p)])
     assert r.exit_code == 2 and "time_s" in r.output, r.output
+
+
+def test_rules_other_than_the_defaults_get_their_own_output_names(tmp_path, udds300):
+    cyc = tmp_path / "udds300.yaml"
+    cyc.write_text(yaml.safe_dump(udds300.model_dump(mode="json", exclude_none=True)))
+    for extra in ([], ["--shift-cost-g", "3", "--allow-skips"]):
+        r = CliRunner().invoke(main, ["optimal-gears", "hd16t", "--cycle", str(cyc), "--no-replay", "--out", str(tmp_path / "og"), *extra])
+        assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "og").iterdir()) == [
+        "hd16t-udds300-dp-sc3g-skips.json",
+        "hd16t-udds300-dp-sc3g-skips.yaml",
+        "hd16t-udds300-dp.json",
+        "hd16t-udds300-dp.yaml",
+    ]
+    seq = load_schedule(tmp_path / "og" / "hd16t-udds300-dp.yaml")
+    assert seq.derivation["cycle"] == "udds300" and len(seq.derivation["vehicle_sha256"]) == 64
+    # driven on another cycle, run warns
+    r = CliRunner().invoke(
+        main, ["run", "hd16t", "--cycle", "udds", "--schedule", str(tmp_path / "og" / "hd16t-udds300-dp.yaml"), "--no-log", "--out", str(tmp_path)]
+    )
+    assert r.exit_code == 0 and "a gear sequence for cycle udds300" in r.output, r.output
+
+
+def test_one_alpha_only_where_one_is_used(tmp_path):
+    r = CliRunner().invoke(main, ["optimal-gears", "hd16t", "--alpha", "40,50", "--out", str(tmp_path / "og")])
+    assert r.exit_code == 2 and "one value of α" in r.output, r.output
+    r = CliRunner().invoke(main, ["compare-schedules", "hd16t", "--cycles", "udds", "--candidate", "alpha=65:70:5,schedule=dp", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "one α per configuration" in r.output, r.output
+    r = CliRunner().invoke(main, ["compare-schedules", "hd16t", "--cycles", "udds", "--candidate", "alpha=65,schedule=dp,name=", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "name= is empty" in r.output, r.output

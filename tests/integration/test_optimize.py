@@ -103,6 +103,8 @@ def test_optimize_cli_writes_a_schedule_that_validates_and_runs(tmp_path, short_
         (["--start", "baseline_engine_speed"], "speed_throttle"),
         (["--seed", "-4"], "--seed"),
         (["--cycles", "nosuch"], "nosuch"),
+        (["--start", "alpha=65,schedule=dp"], "cannot be start"),
+        (["--baseline", "alpha=40,schedule=dp"], "cannot be baseline"),
     ],
 )
 def test_optimize_cli_refuses_bad_options_with_exit_2(tmp_path, args, needle):
