@@ -47,6 +47,7 @@ derivation:
   vehicle: hd16t
   vehicle_sha256: 81381861638a9f19bcd39a681e3f772a05bc963c1928913240aad1c3c8f7abac
   alpha_deg: 72.9893
+  result: the best point the search evaluated
   cycles:
   - ftp75
   - us06
