@@ -38,7 +38,7 @@ class Cycle(CsvBacked):
         same_length({k: getattr(self, k) for k in ("time_s", "speed_mps", "speed_kmh", "speed_mph", "grade_frac", "grade_pct")})
         t = self.time_s
         if t[-1] - t[0] > MAX_CYCLE_S:
-            raise at_key(f"time_s.{len(t) - 1}", f"the cycle lasts {t[-1] - t[0]:g} s, over the limit of {MAX_CYCLE_S:g} s (about 11.6 days)")
+            raise at_key(f"time_s.{len(t) - 1}", f"the cycle lasts {t[-1] - t[0]:.10g} s, over the limit of {MAX_CYCLE_S:.10g} s (about 11.6 days)")
         for i, (a, b) in enumerate(zip(t, t[1:])):
             if not b > a:
                 raise at_key(f"time_s.{i + 1}", f"time runs backwards or stands still at row {i + 1}: {b:g} s follows {a:g} s")

@@ -95,6 +95,9 @@ def resolve_cycles(text: str, vehicle_path: Path) -> list[Path]:
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
         raise UsageError("--cycles: give at least one cycle")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UsageError(f"--cycles: {', '.join(twice)} given more than once")
     return [resolve_file(n, "cycle", vehicle_path) for n in names]
 
 

@@ -103,6 +103,7 @@ def test_optimize_cli_writes_a_schedule_that_validates_and_runs(tmp_path, short_
         (["--start", "baseline_engine_speed"], "speed_throttle"),
         (["--seed", "-4"], "--seed"),
         (["--cycles", "nosuch"], "nosuch"),
+        (["--cycles", "udds,udds"], "more than once"),
         (["--start", "alpha=65,schedule=dp"], "cannot be start"),
         (["--baseline", "alpha=40,schedule=dp"], "cannot be baseline"),
     ],
