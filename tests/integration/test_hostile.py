@@ -54,7 +54,7 @@ def _cycle(tmp: Path, body: str, name="c.yaml") -> Path:
     [
         ("time_s: [0, 1, 2]\nspeed_mps: [0, .nan, 0]\n", "finite number"),
         ("time_s: [0, 1, 2]\nspeed_mps: [0, 1, 0]\ngrade_frac: [0, .inf, 0]\n", "finite number"),
-        ("time_s: [0, 1.0e12]\nspeed_mps: [0, 0]\n", "over the limit of 1e+06 s"),
+        ("time_s: [0, 1.0e12]\nspeed_mps: [0, 0]\n", "over the limit of 1000000 s"),
         ("time_s: [0, 1]\nspeed_mps: [0, 0]\nspeed_mps: [1, 1]\n", "duplicate key 'speed_mps'"),
         ("csv: /etc/hostname\n", "absolute path"),
         ("csv: ../../../../etc/hostname\n", "leaves the folder"),
