@@ -21,6 +21,7 @@ import contextlib
 import os
 import signal
 import time
+import warnings
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -163,9 +164,13 @@ class DaskEngine:
             # one single-threaded worker process per core: the kernel holds the GIL while it runs
             # the workers start with SIGINT ignored (inherited across their exec): a Ctrl-C at the terminal reaches the
             # whole process group, and only this process should act on it (it cancels the tasks and closes the cluster)
+            # the scheduler's HTTP server on a free port (":0"): Dask's default 8787 may be taken by another cluster on this
+            # machine, and its retry warns (an error under warnings-as-errors) and leaks a socket
             old = signal.signal(signal.SIGINT, signal.SIG_IGN)
             try:
-                self._cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
+                    self._cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
             finally:
                 signal.signal(signal.SIGINT, old)
             self.client = distributed.Client(self._cluster)

@@ -237,3 +237,24 @@ def test_a_fifo_or_folder_in_place_of_an_output_is_refused_before_running(elsewh
     r = CliRunner().invoke(main, ["batch", "jobs.yaml", "--jobs", "1"])
     assert r.exit_code == 2 and "is not a regular file" in r.output and time.monotonic() - t0 < 30, r.output
     assert not (elsewhere / "runs" / "f" / "runs.parquet").exists()
+
+
+def test_a_local_cluster_starts_while_dasks_default_port_is_taken():
+    """Another cluster on the machine holds 8787: ours must start without a warning (an error here)."""
+    import socket
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        holder.bind(("0.0.0.0", 8787))
+        holder.listen()
+    except OSError:
+        pass  # already taken by someone else: the same situation
+    try:
+        eng = DaskEngine("local:1")
+        try:
+            assert eng.map(abs, [-1, -2]) == [1, 2]
+        finally:
+            eng.close()
+    finally:
+        holder.close()
