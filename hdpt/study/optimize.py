@@ -300,36 +300,31 @@ def run_optimization(
     space = Space.of(ref.vehicle)
     cycles = [(runner.load_cycle(p), str(p)) for p in cycle_paths]
 
-    def figures(cfg) -> list[dict]:
-        sched = (
-            runner.derive_all(ref, [cfg.alpha_deg], DeriveSettings(), engine)[cfg.alpha_deg]
-            if cfg.schedule == "derived"
-            else runner.load_schedule(cfg.schedule)
-        )
-        tasks = [runner.RunTask(ref, c, p, sched, cfg.schedule, cfg.alpha_deg, settings.stepping) for c, p in cycles]
-        return engine.map(runner._run_task, tasks)
+    def schedule_of(cfg) -> Schedule:
+        if cfg.schedule == "derived":
+            return runner.derive_all(ref, [cfg.alpha_deg], DeriveSettings(), engine)[cfg.alpha_deg]
+        return runner.load_schedule(cfg.schedule)
 
-    def fixed_step(entries: list[tuple[Schedule, float]]) -> list[list[dict]]:
-        """The report's runs: each (schedule, α) on every cycle on the fixed step."""
-        tasks = [runner.RunTask(ref, c, p, sch, sch.name, a, "fixed") for sch, a in entries for c, p in cycles]
+    def runs(entries: list[tuple[Schedule, float]], stepping: str) -> list[list[dict]]:
+        """Each (schedule, α) on every cycle: one engine map, the figures grouped by entry."""
+        tasks = [runner.RunTask(ref, c, p, sch, sch.name, a, stepping) for sch, a in entries for c, p in cycles]
         flat = engine.map(runner._run_task, tasks)
         return [flat[k * len(cycles) : (k + 1) * len(cycles)] for k in range(len(entries))]
 
     check_budget(settings, len(space.bounds))
-    base_sched = None if baseline.schedule == "derived" else runner.load_schedule(baseline.schedule)
     sched0 = None
     if start is not None and start.schedule != "derived":
         sched0 = runner.load_schedule(start.schedule)
         space.encode(start.alpha_deg, sched0)  # refuse a start that is no speed_throttle schedule before any run
-    base_figs = figures(baseline)
+    base_sched = schedule_of(baseline)
+    base_figs = runs([(base_sched, baseline.alpha_deg)], settings.stepping)[0]
     objective = Objective(ref, cycles, weights, [reference_of(f) for f in base_figs], space, settings)
     x0 = None
     start_figs = None
     if start is not None:
-        if sched0 is None:
-            sched0 = runner.derive_all(ref, [start.alpha_deg], DeriveSettings(), engine)[start.alpha_deg]
+        sched0 = sched0 or schedule_of(start)
         x0 = space.encode(start.alpha_deg, sched0)
-        start_figs = engine.map(runner._run_task, [runner.RunTask(ref, c, p, sched0, start.schedule, start.alpha_deg, settings.stepping) for c, p in cycles])
+        start_figs = runs([(sched0, start.alpha_deg)], settings.stepping)[0]
     t0 = time.perf_counter()
     x, fun, evals, hist = optimize(objective, x0, lambda fn, xs: engine.map(fn, xs), progress)
     wall_s = time.perf_counter() - t0
@@ -371,10 +366,8 @@ def run_optimization(
             }
         )
     # the report: baseline, start and best on the fixed step (the search's stepping may differ)
-    if base_sched is None:
-        base_sched = runner.derive_all(ref, [baseline.alpha_deg], DeriveSettings(), engine)[baseline.alpha_deg]
     entries = [(base_sched, baseline.alpha_deg), (best, alpha_best)] + ([(sched0, start.alpha_deg)] if sched0 is not None and start is not None else [])
-    rep_figs = fixed_step(entries)
+    rep_figs = runs(entries, "fixed")
     base_r, best_r = rep_figs[0], rep_figs[1]
     start_r = rep_figs[2] if len(rep_figs) > 2 else None
     out: dict[str, Any] = {
