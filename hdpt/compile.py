@@ -19,13 +19,14 @@ from hdpt.model.gearbox import CL_COLS, SHIFT_TYPE_NAMES, GearboxParams
 from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_GEAR_SEQUENCE, KIND_SPEED_THROTTLE, ScheduleParams
 from hdpt.model.torque_converter import ConverterParams
 from hdpt.model.vehicle import VehicleParams
-from hdpt.sim.params import Compiled, SimParams
+from hdpt.sim.params import Compiled, SimParams, step_limits
 from hdpt.units import BAR, MPH, RPM
 
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
 TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
 ENV_DT_S = 0.1
 DT_LONG_S = 0.05  # adaptive stepping's long step (bench/bench_kernel.py measures the trade-off)
+DT_BUSY_S = 0.002  # adaptive stepping's step while anything fast happens (docs/model.md §11: 2 ms moves shift quality < 2.5 %)
 MAX_STEPS = 500_000_000  # steps per run: 139 h of cycle at 1 ms, about a minute of kernel time
 FUEL_MAP_TOL_RPM = 10.0  # operation this close outside the fuel map's grid is not reported as outside
 FUEL_MAP_TOL_TRQ_FRAC = 0.01  # ... nor this fraction of the map's torque range above it
@@ -398,7 +399,17 @@ def compile_run(
         strict_map=int(strict),
         adaptive=int(adaptive),
         coarse_steps=max(1, int(round(dt_long_s / dt_s))),
+        busy_steps=1,
         external=0,
     )
+    if adaptive:
+        P = P._replace(busy_steps=busy_steps(P))
     n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
     return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))
+
+
+def busy_steps(P: SimParams) -> int:
+    """Fine steps per step of adaptive stepping while anything fast happens: ``DT_BUSY_S``, or less
+    if a fast mode's explicit stability limit (``step_limits``) is shorter; at least one fine step."""
+    dt_busy = min(DT_BUSY_S, *(lim.max_dt_s for lim in step_limits(P)))
+    return max(1, int(dt_busy / P.dt_s + 1e-9))

@@ -56,19 +56,21 @@ def profile_pressure(prof_t, prof_p, prof_len, c, t_since_s):
 
 
 @compiled
-def piston_step(cl, c, pressure_pa, pos_m):
-    """Flow-limited piston (docs/model.md §5) over one step, exactly, between the stops 0 and stroke.
+def piston_step(cl, c, pressure_pa, pos_m, steps):
+    """Flow-limited piston (docs/model.md §5) over ``steps`` fine steps, exactly, between the stops 0 and stroke.
 
     With m_P/B_O of microseconds the piston is the over-damped limit of eq 10,
     B_O·ẋ = P·A − (F_0 + k·x): first order towards x_eq = (P·A − F_0)/k with time constant B_O/k,
-    so x(t+dt) = x_eq + (x − x_eq)·exp(−k·dt/B_O) (``cl[c, CL_DECAY]``, fixed with the step), then
-    clamped at the stops. Stable for any step; the fill time is B_O's, not the step's.
+    so x(t+dt) = x_eq + (x − x_eq)·exp(−k·dt/B_O) (``cl[c, CL_DECAY]``, fixed with the fine step; its
+    power ``steps`` for a longer one), then clamped at the stops. Stable for any step; the fill time is
+    B_O's, not the step's.
     """
     stroke = cl[c, CL_STROKE]
     x_eq = (pressure_pa * cl[c, CL_AREA] - cl[c, CL_PRELOAD]) / cl[c, CL_SPRING]
     if (pos_m >= stroke and x_eq >= stroke) or (pos_m <= 0.0 and x_eq <= 0.0):
         return pos_m  # resting on a stop and pushed into it
-    pos_m = x_eq + (pos_m - x_eq) * cl[c, CL_DECAY]
+    decay = cl[c, CL_DECAY] if steps == 1 else cl[c, CL_DECAY] ** steps
+    pos_m = x_eq + (pos_m - x_eq) * decay
     if pos_m >= stroke:
         return stroke
     if pos_m <= 0.0:

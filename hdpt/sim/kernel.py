@@ -86,7 +86,9 @@ ACC_FILTER_HZ = 4.0  # acceleration seen through the driveline's first torsional
 ACC_FILTER_TAU_S = 1.0 / (2.0 * math.pi * ACC_FILTER_HZ)
 
 # --- adaptive stepping: what keeps the fine step on
-FINE_HOLD_S = 0.2  # after a pedal hand-over, a lock-up change or a breakaway
+FINE_HOLD_S = 0.2  # after a lock-up change or a breakaway
+HANDOVER_HOLD_S = 0.1  # after a pedal hand-over (the released pedal returns, the other starts to move)
+SQ_TAIL_BUSY_S = 0.06  # of the quality window after lock: 1.5 filter time constants, past the jerk's peak
 LOCKUP_NEAR = 0.05  # converter speed ratio this close below the lock-up ratio (lock-up allowed in the gear)
 NEWTON_ITERATIONS = 4  # the engine-speed solve on a long step (converges in 2–3 from the old speed)
 LAUNCH_MPS = 0.5  # vehicle slower than this but moving, or stopped with the trace moving off
@@ -231,7 +233,7 @@ def phase_driver(P, x, s, acc, w, t, dt):
     x[X.pedal_brake] = brk
     if s[S.foot] != foot_before:
         acc[A.handovers] += 1.0
-        x[X.fine_until] = max(x[X.fine_until], t + FINE_HOLD_S)
+        x[X.fine_until] = max(x[X.fine_until], t + HANDOVER_HOLD_S)
     brake_on = 1 if brk > 0.0 else 0
     if brake_on != s[S.brake_on]:
         acc[A.brake_toggles] += 1.0
@@ -390,8 +392,8 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
 
 
 @inlined
-def phase_clutches(P, x, s, w, dt):
-    """6. Clutches: pressures, pistons, capacities; the release phase hands over to the apply phase.
+def phase_clutches(P, x, s, w, dt, m):
+    """6. Clutches: pressures, pistons (over the ``m`` fine steps of this step), capacities; the release phase hands over to the apply phase.
 
     Returns (locked, capacity): whether a gear holds this step and the capacity of the gear that
     carries the torque (the old one while it still holds, else the target).
@@ -411,7 +413,7 @@ def phase_clutches(P, x, s, w, dt):
                 else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, prof, x[j + XC.time_since_fill])
             )
             x[j + XC.time_since_fill] += dt
-        x[j] = piston_step(cl, c, pc, x[j])
+        x[j] = piston_step(cl, c, pc, x[j], m)
         w[N_LOG + N_LOGC * c + LOGC.pressure_pa] = pc
         w[N_LOG + N_LOGC * c + LOGC.piston_pos_m] = x[j]
         w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm] = capacity_in_nm(cl, c, clamp_force(cl, c, pc, x[j]))
@@ -670,6 +672,7 @@ def phase_accumulate(
     t,
     dt,
     k_filt,
+    m,
     gear,
     locked_up,
     t_p,
@@ -693,7 +696,8 @@ def phase_accumulate(
 
     Energies use the mid-step speeds of the drive (before a lock snap, whose loss is booked as
     ``e_snap``), signs are checked on the instantaneous powers at the step's start (the constitutive
-    laws). Returns 1 on a strict-map fault.
+    laws). ``k_filt`` is the acceleration filter's gain per fine step, ``m`` the fine steps this step
+    spans. Returns 1 on a strict-map fault.
     """
     veh = P.veh
     r = veh.wheel_radius_m
@@ -784,8 +788,14 @@ def phase_accumulate(
     w[LOG.trq_gearbox_out_nm] = t_go
     # shift quality: acceleration through the driveline filter, jerk, and the pending window
     af2_old = x[X.acc_filt2]
-    x[X.acc_filt1] += k_filt * (acc_v - x[X.acc_filt1])
-    x[X.acc_filt2] += k_filt * (x[X.acc_filt1] - x[X.acc_filt2])
+    if m == 1:
+        x[X.acc_filt1] += k_filt * (acc_v - x[X.acc_filt1])
+        x[X.acc_filt2] += k_filt * (x[X.acc_filt1] - x[X.acc_filt2])
+    else:  # exactly what m fine steps of the two stages give with the step's acceleration held
+        a_m = (1.0 - k_filt) ** m
+        e1 = x[X.acc_filt1] - acc_v
+        x[X.acc_filt2] = acc_v + a_m * (x[X.acc_filt2] - acc_v + m * k_filt * e1)
+        x[X.acc_filt1] = acc_v + a_m * e1
     jerk = (x[X.acc_filt2] - af2_old) / dt
     w[LOG.acc_filtered_mps2] = x[X.acc_filt2]
     w[LOG.jerk_mps3] = jerk
@@ -824,21 +834,35 @@ def phase_commit(P, x, s, t, v_new, w_t_new, w_e_new, t_e_new):
 
 @inlined
 def steps_to_take(P, x, s, w, k, k1, t):
-    """Adaptive stepping: how many fine steps the next step spans (1 unless everything is quiet).
+    """Adaptive stepping: how many fine steps the next step spans: ``coarse_steps`` (a long step,
+    implicit numerics) when everything is ``quiet``, else ``busy_steps`` (explicit, as the fine step).
 
-    Long steps stay on a grid of ``coarse_steps`` (so segment boundaries and the log grid fall on
-    step starts whatever the log rate), and are refused while a shift runs or its quality window is
-    open, a piston moves, the converter is near lock-up, a pedal hand-over or lock-up change has
-    just happened, or the vehicle is launching.
+    Steps stay on the grid of their length (so segment boundaries and the log grid fall on step
+    starts whatever the log rate); fixed stepping always takes one fine step.
     """
+    if P.adaptive == 0 or P.coarse_steps <= 1:
+        return 1
+    n = P.coarse_steps if quiet(P, x, s, w, t) else P.busy_steps
+    n = n - k % n  # on the grid of the step's length
+    if n > k1 - k:
+        n = k1 - k
+    return n
+
+
+@inlined
+def quiet(P, x, s, w, t):
+    """Adaptive stepping: may the next step be a long one? No while a shift runs or the first
+    ``SQ_TAIL_BUSY_S`` of its quality window after lock, a piston moves, the converter is near
+    lock-up, a pedal hand-over or lock-up change has just happened, the vehicle is launching, or the
+    shift controller would command a shift within the long step."""
     m = P.coarse_steps
-    if P.adaptive == 0 or m <= 1:
-        return 1
-    if s[S.phase] != PHASE_IN_GEAR or s[S.sq_active] == 1 or t < x[X.fine_until]:
-        return 1
+    if s[S.phase] != PHASE_IN_GEAR or t < x[X.fine_until]:
+        return False
+    if s[S.sq_active] == 1 and (x[X.sq_tail_s] < 0.0 or x[X.sq_tail_s] > SQ_TAIL_S - SQ_TAIL_BUSY_S):
+        return False  # the lock's torque step is still going through the acceleration filter
     v = x[X.spd_vehicle]
     if v < LAUNCH_MPS and w[LOG.spd_target_mps] > v:
-        return 1  # launching: the brake lets go, the converter takes the load, the vehicle breaks away
+        return False  # launching: the brake lets go, the converter takes the load, the vehicle breaks away
     tc = P.tc
     gear = s[S.gear]
     if (
@@ -848,21 +872,16 @@ def steps_to_take(P, x, s, w, k, k1, t):
         and w[LOG.speed_ratio] > tc.lockup_min_ratio - LOCKUP_NEAR
         and x[X.spd_engine] > tc.lockup_min_spd_radps * (1.0 - LOCKUP_NEAR)
     ):
-        return 1  # about to lock up
+        return False  # about to lock up
     cl = P.gb.cl
     for c in range(cl.shape[0]):
         pos = x[N_X + N_XC * c + XC.piston_pos]
         if s[N_S + N_SC * c + SC.cmd] == 1:
             if pos < cl[c, CL_STROKE]:  # still filling
-                return 1
+                return False
         elif pos > 0.0:  # still returning
-            return 1
-    if shift_ahead(P, x, s, w, m * P.dt_s, t):
-        return 1
-    n = m - k % m
-    if n > k1 - k:
-        n = k1 - k
-    return n
+            return False
+    return not shift_ahead(P, x, s, w, m * P.dt_s, t)
 
 
 @compiled
@@ -930,17 +949,14 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
     row = 0
     to_log = (every - k0 % every) % every  # steps until the next logged step (k % every == 0)
     # one first-order stage of the shift-quality acceleration filter, per step length
-    k_fine = dt_fine / (ACC_FILTER_TAU_S + dt_fine)
-    dt_coarse = P.coarse_steps * dt_fine
-    k_coarse = dt_coarse / (ACC_FILTER_TAU_S + dt_coarse)
+    k_filt = dt_fine / (ACC_FILTER_TAU_S + dt_fine)
     steps = 0
     k = k0
     while k < k1:
         t = P.t0_s + k * dt_fine
         m = steps_to_take(P, x, s, w, k, k1, t)
-        coarse = m > 1
-        dt = m * dt_fine if coarse else dt_fine
-        k_filt = k_fine if m == 1 else (k_coarse if m == P.coarse_steps else dt / (ACC_FILTER_TAU_S + dt))
+        coarse = m > P.busy_steps  # a long step: implicit numerics
+        dt = m * dt_fine
         steps += 1
         gear = s[S.gear]
         if s[S.driver_done] == 1:  # hdpt.plant ran this step's driver before its controller acted
@@ -958,7 +974,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
         t_p = w[LOG.trq_pump_nm]
         t_t = w[LOG.trq_turbine_nm]
         locked_up = s[S.lockup] == 1
-        locked, g_cap = phase_clutches(P, x, s, w, dt)
+        locked, g_cap = phase_clutches(P, x, s, w, dt, m)
         p_clutch = 0.0
         e_clutch = 0.0
         e_snap = 0.0
@@ -1000,6 +1016,7 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
             t,
             dt,
             k_filt,
+            m,
             gear,
             locked_up,
             t_p,

@@ -38,6 +38,7 @@ SimParams = namedtuple(
         "strict_map",  # 1: leaving the fuel map's grid is a fault, not a reported clamp
         "adaptive",  # 1: adaptive (multirate) stepping
         "coarse_steps",  # adaptive: a long step spans this many fine steps dt_s
+        "busy_steps",  # adaptive: while anything fast happens, a step spans this many fine steps (explicit, as the fine step)
         "external",  # 1: the controller is outside the kernel (hdpt.plant): torque and gear come as requests
     ],
 )

@@ -28,15 +28,15 @@ def test_adaptive_stepping_matches_the_fixed_step(vehicle, cycle):
         if not isinstance(q, dict) or q.get("count", 0) < 10:
             continue  # a median of a handful of shifts moves with any one of them
         for m in SHIFT_METRICS:
-            assert adapt["shift_quality"][kind][m]["p50"] == pytest.approx(q[m]["p50"], rel=0.08, abs=1e-9), (kind, m)
+            assert adapt["shift_quality"][kind][m]["p50"] == pytest.approx(q[m]["p50"], rel=0.05, abs=1e-9), (kind, m)
     assert abs(adapt["energy_audit"]["residual_frac"]) < 1e-5
     assert all(v["negative_steps"] == 0 for v in adapt["loss_sign_check"].values())
     steps = adapt["stepping"]["kernel_steps"]
-    assert adapt["stepping"]["mode"] == "adaptive" and steps < 0.12 * fixed["duration_s"] / fixed["dt_s"]
+    assert adapt["stepping"]["mode"] == "adaptive" and steps < 0.05 * fixed["duration_s"] / fixed["dt_s"]
 
 
-def test_adaptive_stepping_takes_fine_steps_through_every_shift():
-    """Every shift, from its command to the end of its quality window, runs on the fine step."""
+def test_adaptive_stepping_takes_busy_steps_through_every_shift():
+    """Every shift, from its command to its lock, runs on explicit 2 ms steps (compile.DT_BUSY_S)."""
     from hdpt.api import load_inputs, run
     from hdpt.sim.layout import LOG
 
@@ -44,7 +44,7 @@ def test_adaptive_stepping_takes_fine_steps_through_every_shift():
     log = out.result.log
     step = log[:, LOG.step_s]
     in_shift = log[:, LOG.shift_phase] != 0
-    assert in_shift.any() and np.all(step[in_shift] == pytest.approx(1e-3))
+    assert in_shift.any() and np.all(step[in_shift] <= 2e-3 + 1e-12)
     assert np.mean(step > 2e-3) > 0.8  # and most of the cycle on long steps
 
 

@@ -114,9 +114,16 @@ def _fill(dt_s, pressure_pa, steps, x=0.0):
     gb = gearbox_params(make_vehicle(), dt_s)
     out = []
     for _ in range(steps):
-        x = piston_step(gb.cl, 0, pressure_pa, x)
+        x = piston_step(gb.cl, 0, pressure_pa, x, 1)
         out.append(x)
     return np.array(out)
+
+
+def test_a_piston_step_of_several_fine_steps_is_exact():
+    gb = gearbox_params(make_vehicle(), 1e-3)
+    one = _fill(1e-3, 2.5e5, 7, x=0.0005)[-1]
+    assert piston_step(gb.cl, 0, 2.5e5, 0.0005, 7) == pytest.approx(one, rel=1e-12)
+    assert piston_step(gb.cl, 0, 2.5e5, 0.0005, 400) == 0.002  # clamped at the plates
 
 
 def test_flow_limited_piston_fills_in_the_hand_computed_time_and_returns():

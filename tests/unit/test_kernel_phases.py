@@ -122,7 +122,7 @@ def test_clutch_piston_steps_exactly_towards_its_equilibrium():
     s[len(S) + len(SC) * j + SC.cmd] = 1
     s[len(S) + len(SC) * j + SC.profile] = -1  # line pressure
     x[len(X) + len(XC) * j + XC.piston_pos] = 0.0
-    K.phase_clutches(P, x, s, w, 1e-3)
+    K.phase_clutches(P, x, s, w, 1e-3, 1)
     p = P.gb.line_pressure_pa
     x_eq = (p * cl[j, CL_AREA] - cl[j, CL_PRELOAD]) / cl[j, CL_SPRING]
     expect = min(x_eq + (0.0 - x_eq) * cl[j, CL_DECAY], cl[j, CL_STROKE])
@@ -200,6 +200,7 @@ def test_accumulate_integrates_fuel_and_the_tracking_error():
         t=1.0,
         dt=0.01,
         k_filt=0.2,
+        m=1,
         gear=0,
         locked_up=False,
         t_p=0.0,
@@ -242,4 +243,45 @@ def test_steps_to_take_is_one_unless_adaptive_and_quiet():
     assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == m  # quiet: one long step
     assert K.steps_to_take(P, x, s, w, 5 * m + 3, 10 * m, 5.0) == m - 3  # back onto the long-step grid
     s[S.phase] = K.PHASE_APPLY
-    assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == 1  # a shift runs
+    b = P.busy_steps
+    assert b == 2  # 2 ms of explicit steps at the 1 ms fine step (compile.DT_BUSY_S)
+    assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == b  # a shift runs: busy steps
+    assert K.steps_to_take(P, x, s, w, 5 * m + 1, 10 * m, 5.0) == 1  # back onto the busy grid
+    assert K.steps_to_take(P, x, s, w, 10 * m - 1, 10 * m, 5.0) == 1  # never past the segment's end
+    s[S.phase] = K.PHASE_IN_GEAR
+    s[S.sq_active] = 1  # the shift has locked; its quality window runs on
+    x[X.sq_tail_s] = K.SQ_TAIL_S
+    assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == b  # the lock's torque step in the filter
+    x[X.sq_tail_s] = K.SQ_TAIL_S - K.SQ_TAIL_BUSY_S - 1e-3
+    assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == m  # past it: long steps, the window still open
+
+
+def test_the_acceleration_filter_on_a_long_step_equals_its_fine_steps():
+    """A step of m fine steps updates the two filter stages exactly as m fine steps with the
+    step's acceleration held (so a long step neither lags nor leads the fixed step's filter)."""
+
+    def accumulate(P, x, s, acc, w, ev, dt, m, acc_v):
+        kw = dict(t=1.0, gear=0, locked_up=False, t_p=0.0, t_t=0.0, t_aux=0.0, v_mid=3.0, w_t_mid=0.0, w_e_mid=0.0, fric=0.0)
+        kw.update(t_go=0.0, f_w=0.0, ratio_used=1.0, t_stage=0.0, p_clutch=0.0, e_clutch=0.0, e_snap=0.0, outside=False)
+        return K.phase_accumulate(P, x, s, acc, w, ev, dt=dt, k_filt=0.02, m=m, acc_v=acc_v, **kw)
+
+    c, P, x, s, acc, w, ev = setup()
+    x[X.spd_vehicle] = 3.0
+    x[X.acc_filt1], x[X.acc_filt2] = 0.4, -0.3
+    y = x.copy()
+    for _ in range(7):
+        accumulate(P, y, s, acc, w, ev, 1e-3, 1, -1.2)
+    accumulate(P, x, s, acc, w, ev, 7e-3, 7, -1.2)
+    assert x[X.acc_filt1] == pytest.approx(y[X.acc_filt1], rel=1e-12)
+    assert x[X.acc_filt2] == pytest.approx(y[X.acc_filt2], rel=1e-12)
+    assert w[LOG.jerk_mps3] == pytest.approx((y[X.acc_filt2] - (-0.3)) / 7e-3, rel=1e-10)  # the step's mean jerk
+
+
+def test_busy_steps_keep_within_the_explicit_stability_limits():
+    from hdpt.compile import DT_BUSY_S, busy_steps
+
+    c, P, x, s, acc, w, ev = setup(adaptive=True)
+    assert P.busy_steps == round(DT_BUSY_S / P.dt_s) and setup()[1].busy_steps == 1  # fixed stepping: one
+    stiff = P._replace(tc=P.tc._replace(turbine_inertia_kgm2=P.tc.turbine_inertia_kgm2 / 10))  # free turbine limit 0.7 ms
+    assert busy_steps(stiff) == 1
+    assert busy_steps(P._replace(dt_s=2.5e-4)) == 8
