@@ -16,37 +16,37 @@ speed_throttle:
     - 0.0
     - 100.0
     upshift_speed_mph:
-    - 14.2291
-    - 17.0181
+    - 10.8081
+    - 16.8804
     downshift_speed_mph:
-    - 10.8064
-    - 10.942
+    - 9.612
+    - 11.7381
   - from_gear: 2
     pedal_pct:
     - 0.0
     - 100.0
     upshift_speed_mph:
-    - 17.7833
-    - 28.92
+    - 18.1608
+    - 28.8535
     downshift_speed_mph:
-    - 16.5862
-    - 25.9669
+    - 15.9546
+    - 23.6291
   - from_gear: 3
     pedal_pct:
     - 0.0
     - 100.0
     upshift_speed_mph:
-    - 28.6132
-    - 39.9513
+    - 32.8187
+    - 36.2324
     downshift_speed_mph:
-    - 25.8502
-    - 33.3965
+    - 29.2804
+    - 30.1378
 derivation:
   method: scipy.optimize.differential_evolution over α and the speed–throttle lines (docs/model.md §14)
   hdpt_version: 0.5.0
   vehicle: hd16t
   vehicle_sha256: 81381861638a9f19bcd39a681e3f772a05bc963c1928913240aad1c3c8f7abac
-  alpha_deg: 72.9893
+  alpha_deg: 72.9885
   result: the best point the search evaluated
   cycles:
   - ftp75
@@ -56,7 +56,7 @@ derivation:
   - 0.3333333333333333
   - 0.3333333333333333
   - 0.3333333333333333
-  objective: 0.968478063734006
+  objective: 0.9679085909616062
   objective_terms: Σ w·fuel/fuel_baseline + penalties (tracking, RMS error, shifts over the cap)
   baseline:
     alpha_deg: 40.0
@@ -71,16 +71,16 @@ derivation:
   shift_cap: 1.2
   stepping: adaptive
   x:
-  - 72.98934403412198
-  - 0.6264854794047952
-  - 0.9407267482642918
-  - 3.422693031750282
-  - 6.076133626318915
-  - 0.24884752730376258
-  - 0.9544331698851043
-  - 1.1970469283335254
-  - 2.9531320309361595
-  - 0.37162996020696454
-  - 0.7235409543570758
-  - 2.7630259167009084
-  - 6.554773739211617
+  - 72.988492596105
+  - 0.19551017546228683
+  - 0.9509041496212709
+  - 1.1961828278884203
+  - 5.142216970877937
+  - 0.2731517096478543
+  - 0.9470142830628684
+  - 2.206230434464552
+  - 5.224309753212361
+  - 0.5402683719313839
+  - 0.29775379288982323
+  - 3.538339106810572
+  - 6.094614305400263
