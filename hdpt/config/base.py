@@ -7,7 +7,7 @@ import io
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, ValidationInfo, model_validator
 
@@ -15,9 +15,58 @@ SCHEMA_VERSION = 1
 
 
 class Spec(BaseModel):
-    """Strict base: unknown keys are errors, values are immutable once validated."""
+    """Strict base: unknown keys are errors, values are immutable once validated, and a yes/no value
+    is not a number (YAML reads ``yes``, ``on``, ``true`` as booleans, which pydantic would take as 1)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, field in cls.model_fields.items():
+                key = field.alias or name
+                if key in data and _numeric(field.annotation):
+                    where = _boolean_at(data[key])
+                    if where is not None:
+                        raise at_key(key + where, "a yes/no value where a number is expected")
+        return data
+
+
+def _numeric(annotation: Any) -> bool:
+    """Does a field's type take a number (int or float, also inside lists, optionals or literals) and not a bool?"""
+    seen: set[Any] = set()
+
+    def walk(a: Any) -> tuple[bool, bool]:  # (takes a number, takes a bool)
+        if a is bool:
+            return False, True
+        if a in (int, float):
+            return True, False
+        if isinstance(a, (int, float)):  # a Literal's value
+            return (False, True) if isinstance(a, bool) else (True, False)
+        if id(a) in seen:
+            return False, False
+        seen.add(id(a))
+        num = boo = False
+        for arg in get_args(a):
+            n, b = walk(arg)
+            num, boo = num or n, boo or b
+        return num, boo
+
+    num, boo = walk(annotation)
+    return num and not boo
+
+
+def _boolean_at(value: Any) -> str | None:
+    """The key-path suffix of the first boolean in a value (``""`` for the value itself), else None."""
+    if isinstance(value, bool):
+        return ""
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            sub = _boolean_at(v)
+            if sub is not None:
+                return f".{i}{sub}"
+    return None
 
 
 def at_key(path: str, msg: str) -> ValueError:

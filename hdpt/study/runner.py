@@ -156,14 +156,26 @@ def cache_key(vehicle_sha: str, alpha: float, settings: DeriveSettings) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def schedule_yaml(sched: Schedule) -> str:
+def schema_modeline(kind: str, folder: Path) -> str:
+    """The editor's ``$schema`` comment for a file written into ``folder``: the relative path to the
+    nearest ``schemas/<kind>.schema.json`` in it or above it (a checkout, or a folder made by
+    ``hdpt init``); none where there is no such file (``hdpt validate`` checks the file all the same)."""
+    folder = folder.resolve()
+    for d in (folder, *folder.parents):
+        schema = d / "schemas" / f"{kind}.schema.json"
+        if schema.is_file():
+            return f"# yaml-language-server: $schema={Path(os.path.relpath(schema, folder)).as_posix()}\n"
+    return ""
+
+
+def schedule_yaml(sched: Schedule, modeline: str = "") -> str:
     doc = sched.model_dump(mode="json", exclude_none=True)
-    return "# yaml-language-server: $schema=../schemas/schedule.schema.json\n" + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=110)
+    return modeline + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=110)
 
 
 def write_schedule(sched: Schedule, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(path, schedule_yaml(sched))
+    atomic.write_text(path, schedule_yaml(sched, schema_modeline("schedule", path.parent)))
 
 
 def derived_schedule(

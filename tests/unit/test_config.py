@@ -96,6 +96,15 @@ BAD = [
         "idle_speed_rmp",
     ),
     Bad("schema version", _edit("schema_version: 1", "schema_version: 7"), "schema_version", "Input should be 1", "schema_version: 7", "1 was expected"),
+    # YAML reads yes / on / true as booleans, which pydantic alone would take as the number 1
+    Bad("yes for a number", _edit("mass_kg: 16000.0", "mass_kg: yes"), "body.mass_kg", "a yes/no value where a number", "mass_kg: yes", "not of type 'number'"),
+    Bad("true as the version", _edit("schema_version: 1", "schema_version: true"), "schema_version", "a yes/no value where a number", "schema_version: true"),
+    Bad(
+        "boolean in a list",
+        _edit("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, on, 1600.0"),
+        "engine.torque_time_constant.speed_rpm[1]",
+        "a yes/no value where a number is expected",
+    ),
     Bad(
         "non-monotone",
         _edit("speed_rpm: [600.0, 1400.0, 1600.0", "speed_rpm: [600.0, 1400.0, 1300.0"),

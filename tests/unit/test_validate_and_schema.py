@@ -66,3 +66,21 @@ def test_validate_kind_option_and_undetectable(tmp_path):
     assert r.exit_code == 2 and "cannot tell the kind" in r.stderr
     r = CliRunner().invoke(main, ["validate", "--kind", "cycle", str(tmp_path / "x.yaml")])
     assert r.exit_code == 2 and "time_s: missing required key" in r.stderr
+
+
+def test_a_written_schedule_points_at_a_schema_that_exists_or_at_none(tmp_path):
+    from hdpt.config import load_schedule
+    from hdpt.study.runner import write_schedule
+
+    sched = load_schedule(SCHEDULES[0])
+    (tmp_path / "schemas").mkdir()
+    (tmp_path / "schemas" / "schedule.schema.json").write_text((ROOT / "schemas" / "schedule.schema.json").read_text())
+    deep = tmp_path / "runs" / "optimize" / "s.yaml"
+    write_schedule(sched, deep)
+    first = deep.read_text().splitlines()[0]
+    assert first == "# yaml-language-server: $schema=../../schemas/schedule.schema.json"
+    assert (deep.parent / first.split("$schema=")[1]).resolve() == (tmp_path / "schemas" / "schedule.schema.json").resolve()
+    assert load_schedule(deep) == sched
+    (tmp_path / "schemas" / "schedule.schema.json").unlink()  # nowhere to point: no comment rather than a dead path
+    write_schedule(sched, deep)
+    assert not deep.read_text().startswith("#") and load_schedule(deep) == sched

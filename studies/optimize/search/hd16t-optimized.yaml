@@ -1,4 +1,4 @@
-# yaml-language-server: $schema=../schemas/schedule.schema.json
+# yaml-language-server: $schema=../../../schemas/schedule.schema.json
 schema_version: 1
 name: hd16t-optimized
 description: Speed–throttle lines optimised with α = 72.99° (run it with --alpha 72.99)
