@@ -60,7 +60,21 @@ class Main(click.Group):
     """Turns hdpt errors into one clear message and their exit code (2 = bad input)."""
 
     def invoke(self, ctx):
+        from hdpt.io import atomic
+
         _terminate_like_ctrl_c()
+        atomic.TRACK["on"] = True
+        try:
+            return self._invoke(ctx)
+        except BaseException as exc:
+            if not (isinstance(exc, click.exceptions.Exit) and exc.exit_code == 0):
+                atomic.remove_created_dirs()  # a failed command leaves no empty output folders
+            raise
+        finally:
+            atomic.TRACK["on"] = False
+            atomic.CREATED_DIRS.clear()
+
+    def _invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except HdptError as exc:
@@ -676,7 +690,7 @@ def optimal_gears(vehicle, cycle_ref, alpha_text, min_time_in_gear_s, shift_cost
     type=click.Choice(["fixed", "adaptive"]),
     default="adaptive",
     show_default=True,
-    help="The search's runs (adaptive: about 9× faster, fuel about 0.5 % above the fixed step; the report re-runs on the fixed step).",
+    help="The search's runs (adaptive: the kernel about 15× faster, fuel within 0.35 % of the fixed step; the report re-runs on the fixed step).",
 )
 def optimize(
     vehicle, cycles_text, weights_text, baseline_text, start_text, budget, seed, popsize, shift_cap, quality_weight, out_dir, jobs, scheduler, stepping

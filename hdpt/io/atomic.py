@@ -13,11 +13,31 @@ from pathlib import Path
 
 from hdpt.errors import OutputError
 
+CREATED_DIRS: list[Path] = []  # folders check_writable made, deepest first per call, while TRACK["on"]
+TRACK = {"on": False}  # the command line turns it on for its one command (the Python API never does)
+
+
+def remove_created_dirs() -> None:
+    """Remove the folders ``check_writable`` made that are still empty (a command that failed before
+    writing anything leaves no empty output folders behind)."""
+    while CREATED_DIRS:
+        try:
+            CREATED_DIRS.pop(0).rmdir()
+        except OSError:  # not empty (something was written) or gone: keep it
+            pass
+
 
 def check_writable(out_dir: Path, needed_bytes: int = 0) -> None:
     """Fail before simulating if the output directory cannot be created, written, or holds too little space."""
+    missing = []
+    for d in (out_dir, *out_dir.parents):
+        if d.exists() or d.is_symlink():
+            break
+        missing.append(d)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
+        if TRACK["on"]:
+            CREATED_DIRS.extend(missing)
     except FileExistsError:
         raise OutputError(f"output path {out_dir} exists and is not a directory") from None
     except OSError as exc:

@@ -171,6 +171,8 @@ def test_bad_vehicle_values(tmp_path, change, msg):
         (["derive-schedule", HD16T, "--alpha", "95", "-o", "x.yaml"], "strictly between 0 and 90"),
         (["compare-schedules", HD16T, "--candidate", "alpha=40"], "schedule= is required"),
         (["compare-schedules", HD16T, "--candidate", "alpha=40,schedule=nosuch"], "unknown schedule 'nosuch'"),
+        # fails after its output folder runs/optimize was made: the empty folders go again
+        (["optimize", HD16T, "--start", "none", "--scheduler", "bogus://x"], "give tcp://host:port"),
     ],
 )
 def test_bad_arguments(tmp_path, args, msg):
