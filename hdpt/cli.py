@@ -63,7 +63,7 @@ class Main(click.Group):
         from hdpt.io import atomic
 
         _terminate_like_ctrl_c()
-        atomic.TRACK["on"] = True
+        atomic.TRACK["pid"] = os.getpid()
         try:
             return self._invoke(ctx)
         except BaseException as exc:
@@ -71,7 +71,7 @@ class Main(click.Group):
                 atomic.remove_created_dirs()  # a failed command leaves no empty output folders
             raise
         finally:
-            atomic.TRACK["on"] = False
+            atomic.TRACK["pid"] = None
             atomic.CREATED_DIRS.clear()
 
     def _invoke(self, ctx):

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from hdpt.errors import OutputError
 
-CREATED_DIRS: list[Path] = []  # folders check_writable made, deepest first per call, while TRACK["on"]
-TRACK = {"on": False}  # the command line turns it on for its one command (the Python API never does)
+CREATED_DIRS: list[Path] = []  # folders check_writable made, deepest first per call, in the TRACK["pid"] process
+TRACK: dict[str, int | None] = {"pid": None}  # the command line's process, for its one command (not the Python API, not workers)
 
 
 def remove_created_dirs() -> None:
@@ -36,7 +36,7 @@ def check_writable(out_dir: Path, needed_bytes: int = 0) -> None:
         missing.append(d)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        if TRACK["on"]:
+        if TRACK["pid"] == os.getpid():
             CREATED_DIRS.extend(missing)
     except FileExistsError:
         raise OutputError(f"output path {out_dir} exists and is not a directory") from None
