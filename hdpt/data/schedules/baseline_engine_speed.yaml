@@ -7,8 +7,8 @@ description: >-
 source: >-
   Wang, Zhu & Zhang (2013), Int. J. Powertrains 2(1), Table 2. The paper does not say which shaft's
   speed is meant; with a torque converter the gearbox input (turbine) speed is used, because the
-  engine flares to converter stall at launch and would upshift at once (MODEL.md §8). Set
-  `signal: engine` for the literal reading. Minimum time in gear 2 s is an estimate (MODEL.md §12).
+  engine flares to converter stall at launch and would upshift at once (docs/model.md §8). Set
+  `signal: engine` for the literal reading. Minimum time in gear 2 s is an estimate (docs/model.md §12).
 kind: engine_speed
 min_time_in_gear_s: 2.0
 min_upshift_speed_mph: 0.0

@@ -88,14 +88,14 @@ torque_converter:
     0.0, -40.34, -80.34, -136.11, -216.52, -335.19, -528.77, -883.4, -2462.17, -16540.98]
 gearbox:
   source: 'Ratios of the ZF 4HP590 (ADVISOR TX_ZF4HP590.m). Clutch torque ratios are estimates. Clutch pistons,
-    springs, friction packs and the pressure profiles are engineering estimates (MODEL.md §12): area 0.025 m², 2
-    kg, 2e5 N/m with 2.5 kN preload, 2 mm stroke, flow restriction B_O = (P_fill·A − preload)·t_fill / stroke =
-    281000 N·s/m for a 0.15 s fill at 2.5 bar (return to the stop in about 0.2 s), wet friction μ 0.12, line pressure
+    springs, friction packs and the pressure profiles are engineering estimates (docs/model.md §12): area 0.025
+    m², 2 kg, 2e5 N/m with 2.5 kN preload, 2 mm stroke, flow restriction B_O = (P_fill·A − preload)·t_fill / stroke
+    = 281000 N·s/m for a 0.15 s fill at 2.5 bar (return to the stop in about 0.2 s), wet friction μ 0.12, line pressure
     13 bar (the paper''s Figure 6 ramps to 13 bar). Each shift type has its own on-coming profile: a fill step at
     2.5 bar for 0.16 s, then a ramp (firm for power-on upshifts, low and slow for coast downshifts). Full-pressure
     capacity referred to the input is at least 1.3 × the converter stall turbine torque. The 2×2 clutch pattern
-    (1 = CL+C1, 2 = CH+C1, 3 = CL+C2, 4 = CH+C2, R = CR+C1) is MODEL.md §1''s assumption; only 1st = CL+C1 is confirmed
-    by the paper.'
+    (1 = CL+C1, 2 = CH+C1, 3 = CL+C2, 4 = CH+C2, R = CR+C1) is docs/model.md §1''s assumption; only 1st = CL+C1
+    is confirmed by the paper.'
   clutches:
     CL:
       piston_area_m2: 0.025

@@ -45,7 +45,7 @@ derivation:
   method: scipy.optimize.differential_evolution over α and the speed–throttle lines (docs/model.md §14)
   hdpt_version: 0.5.0
   vehicle: hd16t
-  vehicle_sha256: 81381861638a9f19bcd39a681e3f772a05bc963c1928913240aad1c3c8f7abac
+  vehicle_sha256: 9ba997b62225e9b52b4ea71d2cb1163b8879134115039636aa9f0eece2f3cf33
   alpha_deg: 72.9885
   result: the best point the search evaluated
   cycles:
