@@ -74,7 +74,7 @@ def test_lockstep_ftp75_with_hdpt_ecu_matches_hdpt_run(tmp_path):
             cwd=ROOT,
             capture_output=True,
             text=True,
-            timeout=900,
+            timeout=1800,  # a hang guard: on a slow machine beside the rest of the suite the run came close to 900 s
         )
     finally:
         ecu_out, ecu_err = ecu.communicate(timeout=60)
