@@ -252,7 +252,7 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err.decode()
     assert b"Traceback" not in err
-    assert not any(out.iterdir())  # the partial log was removed
+    assert not out.exists()  # the partial log was removed, and the empty folder the run made
 
 
 @pytest.mark.parametrize(
