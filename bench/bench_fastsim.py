@@ -18,6 +18,10 @@ script does not import hdpt):
     /path/to/venv-with-fastsim/bin/pip install -r bench/requirements-fastsim.txt
     /path/to/venv-with-fastsim/bin/python bench/bench_fastsim.py [--repeats 20] [--save-interval 1|none]
 
+With ``--serve`` it runs one cycle per index read from stdin and prints each run's time, so that
+``bench/bench_kernel.py --fastsim-python`` can alternate FASTSim's runs with hdpt's in one process pair (both see
+the same machine load; this machine's load moves a median by tens of per cent between minutes).
+
 Prints one JSON line per cycle. Exits 2 (JSON error line on stdout, message on stderr) if fastsim is not importable.
 """
 
@@ -139,12 +143,30 @@ def bench(cycle_arg: str, veh: Any, vehicle_name: str, repeats: int, save_interv
     }
 
 
+def serve(cycle_args: list[str], veh: Any, vehicle_name: str) -> None:
+    """Interleaved mode for ``bench/bench_kernel.py``: load the cycles, print one JSON line describing
+    them, then for each line ``I`` read from stdin run cycle I once (a fresh SimDrive) and print its
+    run time in seconds; stop at end of input. The caller alternates these runs with its own, so both
+    see the same machine load."""
+    cycles = [load_cycle(arg) for arg in cycle_args]
+    info = []
+    for name, source, cyc in cycles:
+        t = cyc.to_dict()["time_seconds"]
+        run_once(veh, cyc)  # warm-up
+        info.append({"cycle": name, "cycle_source": source, "points": cyc.len(), "sim_s": t[-1] - t[0]})
+    print(json.dumps({"bench": "fastsim", "version": fastsim.__version__, "vehicle": vehicle_name, "cycles": info}), flush=True)
+    for line in sys.stdin:
+        walk_s, _, _ = run_once(veh, cycles[int(line)][2])
+        print(repr(walk_s), flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--repeats", type=int, default=20, help="timed runs per cycle after one warm-up (default 20)")
     ap.add_argument("--vehicle", default=DEFAULT_VEHICLE, help=f"FASTSim vehicle resource name or file (default {DEFAULT_VEHICLE})")
     ap.add_argument("--cycles", nargs="+", default=DEFAULT_CYCLES, help="FASTSim cycle resource names (udds, hwfet) or hdpt cycle YAMLs")
     ap.add_argument("--save-interval", default="1", help="FASTSim history save interval in steps; 'none' records no history (default 1, FASTSim's)")
+    ap.add_argument("--serve", action="store_true", help="interleaved mode for bench_kernel.py: run a cycle once per index read from stdin")
     a = ap.parse_args()
     if fastsim is None:
         print(json.dumps({"bench": "fastsim", "error": INSTALL_HINT}))
@@ -155,6 +177,9 @@ def main() -> int:
     save_interval = None if a.save_interval.lower() == "none" else int(a.save_interval)
     veh = load_vehicle(a.vehicle, save_interval)
     vehicle_name = str(veh.to_dict().get("name") or Path(a.vehicle).stem)
+    if a.serve:
+        serve(a.cycles, veh, vehicle_name)
+        return 0
     for cycle_arg in a.cycles:
         print(json.dumps(bench(cycle_arg, veh, vehicle_name, a.repeats, save_interval)), flush=True)
     return 0

@@ -4,6 +4,7 @@ Per-clutch constants sit in one 2-D array ``cl[clutch, CL_*]`` so that the kerne
 passes plain arrays (no per-field reference counting).
 """
 
+import math
 from collections import namedtuple
 
 import numpy as np
@@ -76,6 +77,26 @@ def piston_step(cl, c, pressure_pa, pos_m, steps):
     if pos_m <= 0.0:
         return 0.0
     return pos_m
+
+
+@compiled
+def contact_fraction(cl, c, pressure_pa, pos0_m, pos1_m, steps):
+    """The part of a step of ``steps`` fine steps for which the piston rests on the plates: 1 if it was
+    there from the start, 0 if it is not at the end, else the time after it touches (from the exact
+    solution of ``piston_step``) over the step, so that a bite within a long step is not booked as
+    if it had happened at the step's start."""
+    stroke = cl[c, CL_STROKE]
+    if pos1_m < stroke:
+        return 0.0
+    if pos0_m >= stroke or steps == 1:
+        return 1.0
+    x_eq = (pressure_pa * cl[c, CL_AREA] - cl[c, CL_PRELOAD]) / cl[c, CL_SPRING]
+    decay = cl[c, CL_DECAY]
+    if x_eq <= stroke or pos0_m >= x_eq or decay <= 0.0 or decay >= 1.0:
+        return 1.0
+    n_touch = math.log((x_eq - stroke) / (x_eq - pos0_m)) / math.log(decay)  # fine steps until contact
+    f = 1.0 - n_touch / steps
+    return 0.0 if f < 0.0 else (1.0 if f > 1.0 else f)
 
 
 @compiled

@@ -40,6 +40,7 @@ from hdpt.model.gearbox import (
     ST_POWER_ON_UP,
     capacity_in_nm,
     clamp_force,
+    contact_fraction,
     piston_step,
     profile_pressure,
     slip_factor,
@@ -47,7 +48,7 @@ from hdpt.model.gearbox import (
 )
 from hdpt.model.interp import at, segment_hint
 from hdpt.model.shift_controller import target_gear
-from hdpt.model.torque_converter import torques
+from hdpt.model.torque_converter import torques, torques_pump_slope, turbine_torque_slope
 from hdpt.model.vehicle import advance, road_load
 from hdpt.sim.layout import (
     A_NEG_MIN0,
@@ -395,6 +396,9 @@ def phase_shift(P, x, s, acc, w, ev, t, dt, coarse, f_road):
 def phase_clutches(P, x, s, w, dt, m):
     """6. Clutches: pressures, pistons (over the ``m`` fine steps of this step), capacities; the release phase hands over to the apply phase.
 
+    A fine step takes a shift profile's pressure at its start; a step of several fine steps at the mean
+    of its fine steps' start times (a profile's ramps move the capacity within a busy step).
+
     Returns (locked, capacity): whether a gear holds this step and the capacity of the gear that
     carries the torque (the old one while it still holds, else the target).
     """
@@ -402,6 +406,7 @@ def phase_clutches(P, x, s, w, dt, m):
     cl = gb.cl
     mask = gb.clutch_mask
     ncl = cl.shape[0]
+    t_mid = 0.5 * (dt - P.dt_s)  # the mean of the times at which its fine steps would take the pressure
     for c in range(ncl):
         pc = 0.0
         j = N_X + N_XC * c + XC.piston_pos
@@ -410,13 +415,17 @@ def phase_clutches(P, x, s, w, dt, m):
             pc = (
                 gb.line_pressure_pa
                 if prof == PROFILE_LINE
-                else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, prof, x[j + XC.time_since_fill])
+                else profile_pressure(gb.prof_time_s, gb.prof_pressure_pa, gb.prof_len, prof, x[j + XC.time_since_fill] + t_mid)
             )
             x[j + XC.time_since_fill] += dt
-        x[j] = piston_step(cl, c, pc, x[j], m)
+        pos0 = x[j]
+        x[j] = piston_step(cl, c, pc, pos0, m)
+        cap = capacity_in_nm(cl, c, clamp_force(cl, c, pc, x[j]))
+        if m > 1 and cap > 0.0:
+            cap *= contact_fraction(cl, c, pc, pos0, x[j], m)  # a bite within the step counts from the touch
         w[N_LOG + N_LOGC * c + LOGC.pressure_pa] = pc
         w[N_LOG + N_LOGC * c + LOGC.piston_pos_m] = x[j]
-        w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm] = capacity_in_nm(cl, c, clamp_force(cl, c, pc, x[j]))
+        w[N_LOG + N_LOGC * c + LOGC.trq_capacity_in_nm] = cap
     gear = s[S.gear]
     tgt = s[S.target]
     if s[S.phase] == PHASE_RELEASE:
@@ -485,11 +494,16 @@ def drive_locked(P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_
 
 
 @compiled
-def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake):
+def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake, implicit):
     """7b. Drive through the slipping on-coming clutches; lock when the slip crosses zero and the gear can hold.
 
+    The turbine's speed is explicit Euler on the fine step; with ``implicit`` (adaptive stepping's busy
+    steps, several fine steps long) its converter torque is linearised about the step's start and taken
+    at the step's end (linearly implicit Euler), which keeps the free turbine's stiff mode, the one
+    that limits the explicit step (``step_limits``), accurate on a step of several milliseconds.
+
     Returns (v_new, ω_t new, friction, acceleration, T_in, T_go, F_w, ratio, T_stage, slip, P_clutch,
-    E_clutch, E_snap, mid-step speed before the snap).
+    E_clutch, E_snap, mid-step speed before the snap, T_t applied over the step).
     """
     veh = P.veh
     gb = P.gb
@@ -516,6 +530,12 @@ def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_br
     f_w = through(t_go, w_out, i_f, veh.final_eff) / r
     v_new, fric = advance(v, f_w - f_grade - f_aero, f_roll + f_brake, m_v, dt)
     w_t_new = w_t + (t_t - t_cl) / j1 * dt
+    if implicit and s[S.lockup] == 0:
+        tc = P.tc
+        d_tt = turbine_torque_slope(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, x[X.spd_engine], w_t)
+        if d_tt < 0.0:  # only where the converter damps the turbine (never amplify a step)
+            w_t_new = w_t + (t_t - t_cl) / j1 * dt / (1.0 - d_tt * dt / j1)
+            t_t = t_cl + j1 * (w_t_new - w_t) / dt  # the turbine torque this step applied, for the energy audit
     acc_v = (v_new - v) / dt
     v_mid = 0.5 * (v + v_new)
     w_t_mid = 0.5 * (w_t + w_t_new)
@@ -548,7 +568,7 @@ def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_br
             if s[S.sq_active] == 1:
                 x[X.sq_duration_s] = t + dt - x[X.time_shift_start]
                 x[X.sq_tail_s] = SQ_TAIL_S
-    return v_new, w_t_new, fric, acc_v, t_cl, t_go, f_w, ratio, t_cl, slip, p_clutch, e_clutch, e_snap, v_mid
+    return v_new, w_t_new, fric, acc_v, t_cl, t_go, f_w, ratio, t_cl, slip, p_clutch, e_clutch, e_snap, v_mid, t_t
 
 
 @compiled
@@ -571,12 +591,10 @@ def engine_speed_implicit(P, x, s, dt, t_e, t_aux, governing):
     w = w_e
     t_t = 0.0
     for _it in range(NEWTON_ITERATIONS):
-        dw = 1e-4 * (w if w > 1.0 else 1.0)
-        t_p, t_t, _, _ = torques(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, w, w_t, s[S.h_tc])
-        t_p2, _, _, _ = torques(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, w + dw, w_t, s[S.h_tc])
+        t_p, t_t, d_tp = torques_pump_slope(tc.ratio_axis, tc.torque_ratio, tc.capacity_nms2, tc.has_overrun, w, w_t, s[S.h_tc])
         wa = w if w > w_floor else w_floor
         g = je * (w - w_e) / dt - (t_e - kp * (w - w_e) - t_p - p_aux / wa)
-        dg = je / dt + kp + (t_p2 - t_p) / dw - (p_aux / (wa * wa) if w > w_floor else 0.0)
+        dg = je / dt + kp + d_tp - (p_aux / (wa * wa) if w > w_floor else 0.0)
         if dg <= 0.0:
             break
         step = g / dg
@@ -788,13 +806,17 @@ def phase_accumulate(
     w[LOG.trq_gearbox_out_nm] = t_go
     # shift quality: acceleration through the driveline filter, jerk, and the pending window
     af2_old = x[X.acc_filt2]
+    jerk_peak = 0.0
     if m == 1:
         x[X.acc_filt1] += k_filt * (acc_v - x[X.acc_filt1])
         x[X.acc_filt2] += k_filt * (x[X.acc_filt1] - x[X.acc_filt2])
     else:  # exactly what m fine steps of the two stages give with the step's acceleration held
         a_m = (1.0 - k_filt) ** m
         e1 = x[X.acc_filt1] - acc_v
-        x[X.acc_filt2] = acc_v + a_m * (x[X.acc_filt2] - acc_v + m * k_filt * e1)
+        e2 = x[X.acc_filt2] - acc_v
+        if s[S.sq_active] == 1:
+            jerk_peak = held_filter_peak_jerk(e1, e2, k_filt, m, dt / m)
+        x[X.acc_filt2] = acc_v + a_m * (e2 + m * k_filt * e1)
         x[X.acc_filt1] = acc_v + a_m * e1
     jerk = (x[X.acc_filt2] - af2_old) / dt
     w[LOG.acc_filtered_mps2] = x[X.acc_filt2]
@@ -804,6 +826,8 @@ def phase_accumulate(
         da = abs(x[X.acc_filt2] - x[X.sq_acc0])
         if da > x[X.sq_dacc_max]:
             x[X.sq_dacc_max] = da
+        if m > 1:
+            jerk = jerk_peak  # the peak is the fine steps', as on the fixed step
         if abs(jerk) > x[X.sq_jerk_max]:
             x[X.sq_jerk_max] = abs(jerk)
         if x[X.sq_tail_s] >= 0.0:
@@ -830,6 +854,29 @@ def phase_commit(P, x, s, t, v_new, w_t_new, w_e_new, t_e_new):
     if w_e_new > 1.5 * eng.spd_max_radps or abs(v_new) > 120.0 or abs(w_t_new) > 3.0 * eng.spd_max_radps:
         return FAULT_UNSTABLE
     return OK
+
+
+@compiled
+def held_filter_peak_jerk(e1, e2, k, m, dt_fine):
+    """The largest |jerk| of the fine steps within a step of ``m`` fine steps with the acceleration
+    held, from the two filter stages' errors ``e1``, ``e2`` against it at the step's start (gain ``k``
+    per fine step), m/s³. Fine step j moves the second stage by D_j = k·Aʲ·(e1·(A − j·k) − e2), A = 1 − k:
+    the largest of its ends and its one extremum in between (the shift-quality peak jerk is the fine
+    steps', so a busy step reports the same figure rather than its mean)."""
+    a = 1.0 - k
+    c0 = e1 * a - e2
+    c1 = k * e1
+    best = abs(c0)
+    d_last = a ** (m - 1) * (c0 - c1 * (m - 1))
+    if abs(d_last) > best:
+        best = abs(d_last)
+    if c1 != 0.0:
+        j = c0 / c1 - 1.0 / math.log(a)
+        if 0.0 < j < m - 1:
+            d = a**j * (c0 - c1 * j)
+            if abs(d) > best:
+                best = abs(d)
+    return k * best / dt_fine
 
 
 @inlined
@@ -989,8 +1036,8 @@ def run_segment(P, x, s, acc, k0, k1, log, ev, w):
             )
             v_mid = 0.5 * (x[X.spd_vehicle] + v_new)
         else:
-            v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio_used, t_stage, slip, p_clutch, e_clutch, e_snap, v_mid = drive_slipping(
-                P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake
+            v_new, w_t_new, fric, acc_v, t_in, t_go, f_w, ratio_used, t_stage, slip, p_clutch, e_clutch, e_snap, v_mid, t_t = drive_slipping(
+                P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake, m > 1
             )
         w_t_mid = 0.5 * (x[X.spd_turbine] + w_t_new)
         w[LOG.trq_gearbox_in_nm] = t_in

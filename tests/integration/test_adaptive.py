@@ -36,7 +36,7 @@ def test_adaptive_stepping_matches_the_fixed_step(vehicle, cycle):
 
 
 def test_adaptive_stepping_takes_busy_steps_through_every_shift():
-    """Every shift, from its command to its lock, runs on explicit 2 ms steps (compile.DT_BUSY_S)."""
+    """Every shift, from its command to its lock, runs on 5 ms busy steps (compile.DT_BUSY_S)."""
     from hdpt.api import load_inputs, run
     from hdpt.sim.layout import LOG
 
@@ -44,8 +44,8 @@ def test_adaptive_stepping_takes_busy_steps_through_every_shift():
     log = out.result.log
     step = log[:, LOG.step_s]
     in_shift = log[:, LOG.shift_phase] != 0
-    assert in_shift.any() and np.all(step[in_shift] <= 2e-3 + 1e-12)
-    assert np.mean(step > 2e-3) > 0.8  # and most of the cycle on long steps
+    assert in_shift.any() and np.all(step[in_shift] <= 5e-3 + 1e-12)
+    assert np.mean(step > 5e-3) > 0.8  # and most of the cycle on long steps
 
 
 def test_study_logs_carry_the_stepping_in_their_names(tmp_path):

@@ -8,8 +8,8 @@ import pytest
 from hdpt.compile import RPM, converter_capacity_nms2, converter_params, gearbox_params
 from hdpt.config.vehicle import TorqueConverter
 from hdpt.model.driver import FOOT_BRAKE, FOOT_THROTTLE, DriverParams, pedals
-from hdpt.model.gearbox import capacity_in_nm, clamp_force, piston_step, profile_pressure, slip_factor, through
-from hdpt.model.torque_converter import torques
+from hdpt.model.gearbox import capacity_in_nm, clamp_force, contact_fraction, piston_step, profile_pressure, slip_factor, through
+from hdpt.model.torque_converter import torques, torques_pump_slope, turbine_torque_slope
 from hdpt.model.vehicle import VehicleParams, advance, road_load
 from tests.conftest import make_vehicle
 
@@ -42,6 +42,28 @@ def test_converter_torque_at_known_ratio():
     # over-run row: i = 1.25 interpolates T_ref = −100 N·m; at n_p = 1000 rpm T_p = −100, T_t = −100
     t_p, t_t, i, _ = tc_torques(conv, 1000, 1250)
     assert (t_p, t_t) == (pytest.approx(-100.0), pytest.approx(-100.0))
+
+
+@pytest.mark.parametrize("table", ["with_overrun_rows", "mirrored"])
+def test_converter_slopes_are_the_derivatives_of_its_torques(table):
+    """``turbine_torque_slope`` and ``torques_pump_slope`` against central differences of ``torques``
+    away from the table's knots, in drive, coupling and over-run (mutation: a dropped product-rule
+    term, or the mirrored branch's sign, fails it)."""
+    if table == "mirrored":
+        three = dict(speed_ratio=[0.0, 0.5, 1.0], torque_ratio=[2.0, 1.5, 1.0])
+        spec = tc(capacity_form="reference_torque", input_torque_at_reference_nm=T_REF[:3], reference_speed_rpm=1000.0, **three)
+    else:
+        spec = tc(capacity_form="reference_torque", input_torque_at_reference_nm=T_REF, reference_speed_rpm=1000.0)
+    conv = _params(spec)
+    args = (conv.ratio_axis, conv.torque_ratio, conv.capacity_nms2, conv.has_overrun)
+    h = 1e-5
+    for w_p, w_t in ((150.0, 30.0), (150.0, 110.0), (100.0, 130.0), (80.0, 150.0), (120.0, 80.0)):
+        d_t = (torques(*args, w_p, w_t + h, 0)[1] - torques(*args, w_p, w_t - h, 0)[1]) / (2 * h)
+        d_p = (torques(*args, w_p + h, w_t, 0)[0] - torques(*args, w_p - h, w_t, 0)[0]) / (2 * h)
+        assert turbine_torque_slope(*args, w_p, w_t) == pytest.approx(d_t, rel=1e-6, abs=1e-9), (w_p, w_t)
+        t_p, t_t, slope = torques_pump_slope(*args, w_p, w_t, 0)
+        assert (t_p, t_t) == torques(*args, w_p, w_t, 0)[:2]
+        assert slope == pytest.approx(d_p, rel=1e-6, abs=1e-9), (w_p, w_t)
 
 
 def test_three_capacity_forms_agree():
@@ -124,6 +146,19 @@ def test_a_piston_step_of_several_fine_steps_is_exact():
     one = _fill(1e-3, 2.5e5, 7, x=0.0005)[-1]
     assert piston_step(gb.cl, 0, 2.5e5, 0.0005, 7) == pytest.approx(one, rel=1e-12)
     assert piston_step(gb.cl, 0, 2.5e5, 0.0005, 400) == 0.002  # clamped at the plates
+
+
+def test_a_bite_within_a_long_step_counts_from_the_touch():
+    """``contact_fraction``: the piston of hd16t's test clutch at 2.5 bar touches after 0.1585 s (the
+    hand computation below); a 20 ms step from 0.15 s has it on the plates for the last 11.5 ms."""
+    gb = gearbox_params(make_vehicle(), 1e-3)
+    x = _fill(1e-3, 2.5e5, 150)[-1]  # 0.15 s into the fill
+    x1 = piston_step(gb.cl, 0, 2.5e5, x, 20)
+    assert x1 == 0.002
+    t_touch = 1.405 * math.log(18.75 / 16.75)
+    assert contact_fraction(gb.cl, 0, 2.5e5, x, x1, 20) == pytest.approx((0.17 - t_touch) / 0.02, rel=2e-3)
+    assert contact_fraction(gb.cl, 0, 2.5e5, 0.002, 0.002, 20) == 1.0  # on the plates all along
+    assert contact_fraction(gb.cl, 0, 2.5e5, x, piston_step(gb.cl, 0, 2.5e5, x, 2), 2) == 0.0  # not there yet
 
 
 def test_flow_limited_piston_fills_in_the_hand_computed_time_and_returns():

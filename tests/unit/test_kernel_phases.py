@@ -244,9 +244,9 @@ def test_steps_to_take_is_one_unless_adaptive_and_quiet():
     assert K.steps_to_take(P, x, s, w, 5 * m + 3, 10 * m, 5.0) == m - 3  # back onto the long-step grid
     s[S.phase] = K.PHASE_APPLY
     b = P.busy_steps
-    assert b == 2  # 2 ms of explicit steps at the 1 ms fine step (compile.DT_BUSY_S)
+    assert b == 5  # 5 ms busy steps at the 1 ms fine step (compile.DT_BUSY_S)
     assert K.steps_to_take(P, x, s, w, 5 * m, 10 * m, 5.0) == b  # a shift runs: busy steps
-    assert K.steps_to_take(P, x, s, w, 5 * m + 1, 10 * m, 5.0) == 1  # back onto the busy grid
+    assert K.steps_to_take(P, x, s, w, 5 * m + 1, 10 * m, 5.0) == b - 1  # back onto the busy grid
     assert K.steps_to_take(P, x, s, w, 10 * m - 1, 10 * m, 5.0) == 1  # never past the segment's end
     s[S.phase] = K.PHASE_IN_GEAR
     s[S.sq_active] = 1  # the shift has locked; its quality window runs on
@@ -284,4 +284,27 @@ def test_busy_steps_keep_within_the_explicit_stability_limits():
     assert P.busy_steps == round(DT_BUSY_S / P.dt_s) and setup()[1].busy_steps == 1  # fixed stepping: one
     stiff = P._replace(tc=P.tc._replace(turbine_inertia_kgm2=P.tc.turbine_inertia_kgm2 / 10))  # free turbine limit 0.7 ms
     assert busy_steps(stiff) == 1
-    assert busy_steps(P._replace(dt_s=2.5e-4)) == 8
+    assert busy_steps(P._replace(dt_s=2.5e-4)) == 20
+
+
+def test_the_peak_jerk_of_a_busy_step_is_its_fine_steps_peak():
+    """``held_filter_peak_jerk`` gives the largest fine-step jerk within a step of m fine steps with the
+    acceleration held, as m fine steps of the two filter stages would show it (mutation: dropping the
+    interior extremum, or using the step's mean jerk, fails it)."""
+    k, dt = 1e-3 / (K.ACC_FILTER_TAU_S + 1e-3), 1e-3
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        e1, e2 = rng.normal(size=2)
+        m = int(rng.integers(2, 80))
+        a1, a2, best = e1, e2, 0.0
+        for _j in range(m):  # the kernel's fine step, the held acceleration being 0
+            a1n = a1 - k * a1
+            a2n = a2 + k * (a1n - a2)
+            best = max(best, abs(a2n - a2) / dt)
+            a1, a2 = a1n, a2n
+        assert K.held_filter_peak_jerk(e1, e2, k, m, dt) == pytest.approx(best, rel=1e-3)
+    # a case with its peak inside the step: both stages equally far off, the second one lagging the first
+    e1, e2, m = 1.0, 1.0, 80
+    d = [k * (1 - k) ** j * (e1 * (1 - k - j * k) - e2) for j in range(m)]
+    assert 0 < int(np.argmax(np.abs(d))) < m - 1
+    assert K.held_filter_peak_jerk(e1, e2, k, m, dt) == pytest.approx(max(abs(v) for v in d) / dt, rel=1e-3)
