@@ -155,6 +155,14 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     made_for = (inputs.schedule.derivation or {}).get("cycle") if inputs.schedule.kind == "gear_sequence" else None
     if made_for and made_for != inputs.cycle.name:
         click.echo(f"warning: schedule {inputs.schedule.name} is a gear sequence for cycle {made_for}, driven here on {inputs.cycle.name}", err=True)
+    seq = inputs.schedule.gear_sequence if inputs.schedule.kind == "gear_sequence" else None
+    late = [t for t in seq.time_s if t >= inputs.cycle.time_s[-1]] if seq is not None else []
+    if seq is not None and late:
+        click.echo(
+            f"warning: {len(late)} of the {len(seq.time_s)} gear commands of schedule {inputs.schedule.name} come at or after the end of "
+            f"cycle {inputs.cycle.name} ({inputs.cycle.time_s[-1]:g} s; the first at {late[0]:g} s): never reached",
+            err=True,
+        )
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
         out = api.run(
@@ -959,26 +967,53 @@ def _not_a_log(path, exc, verb: str = "read"):
 
 @main.group("import")
 def import_group():
-    """Vehicles from other tools' files (hdpt import vecto JOB.vecto)."""
+    """Vehicles from other tools' files (hdpt import vecto JOB.vecto, hdpt import fastsim VEHICLE.yaml)."""
 
 
-@import_group.command("vecto")
-@click.argument("job", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", default=".", show_default=True, help="Project folder: writes vehicles/<name>.yaml and schedules/<name>_engine_speed.yaml.")
-@click.option("--name", help="Vehicle name (default: the job file's stem).")
-@click.option("--template", default="hd16t", show_default=True, help="Vehicle (stem or file) that supplies what VECTO does not describe.")
-def import_vecto_cmd(job, out_dir, name, template):
-    """A VECTO job (.vecto with its .vveh, .veng, .vgbx and tables) as an hdpt vehicle and schedule."""
-    from hdpt.vecto import import_vecto, write_imported
+def import_options(what: str, default_name: str):
+    def wrap(f):
+        f = click.option("--template", default="hd16t", show_default=True, help=f"Vehicle (stem or file) that supplies what {what} does not describe.")(f)
+        f = click.option("--name", help=f"Vehicle name (default: {default_name}).")(f)
+        return click.option(
+            "--out", "out_dir", default=".", show_default=True, help="Project folder: writes vehicles/<name>.yaml and schedules/<name>_engine_speed.yaml."
+        )(f)
 
-    imp = import_vecto(job, template=template, name=name)
+    return wrap
+
+
+def _report_import(imp, source: str, what: str, out_dir) -> None:
+    from hdpt.vecto import write_imported
+
     paths = write_imported(imp, out_dir)
-    click.echo(f"{imp.name}: from VECTO {job}; not in VECTO, or changed on the way (also in the file's provenance):")
+    click.echo(f"{imp.name}: from {what} {source}; not in {what}, or changed on the way (also in the file's provenance):")
     for n in imp.notes:
         click.echo(f"  - {n}")
     for p in paths:
         click.echo(f"wrote {p}")
     click.echo(f"next: hdpt run {paths[0]}")
+
+
+@import_group.command("vecto")
+@click.argument("job", type=click.Path(dir_okay=False))
+@import_options("VECTO", "the job file's stem")
+def import_vecto_cmd(job, out_dir, name, template):
+    """A VECTO job (.vecto with its .vveh, .veng, .vgbx and tables) as an hdpt vehicle and schedule."""
+    from hdpt.vecto import import_vecto
+
+    _report_import(import_vecto(job, template=template, name=name), job, "VECTO", out_dir)
+
+
+@import_group.command("fastsim")
+@click.argument("vehicle_file", type=click.Path(dir_okay=False))
+@import_options("FASTSim", "the vehicle's name in the file")
+def import_fastsim_cmd(vehicle_file, out_dir, name, template):
+    """A FASTSim 3 conventional vehicle (.yaml or .json) as an hdpt vehicle and schedule.
+
+    FASTSim's chassis, mass, accessories, engine power and efficiency curve and driveline efficiency
+    come over; engine speeds, gears, converter, clutches and controller come from the template."""
+    from hdpt.fastsim_import import import_fastsim
+
+    _report_import(import_fastsim(vehicle_file, template=template, name=name), vehicle_file, "FASTSim", out_dir)
 
 
 @main.command()

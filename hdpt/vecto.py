@@ -408,7 +408,7 @@ def _body(vveh: Path, notes: list[str], template: dict) -> dict:
     return body
 
 
-def engine_speed_schedule(name: str, ratios: list[float], idle_rpm: float, rated_rpm: float) -> dict:
+def engine_speed_schedule(name: str, ratios: list[float], idle_rpm: float, rated_rpm: float, command: str = "hdpt import vecto") -> dict:
     """A plain turbine-speed schedule for the imported gearbox: upshift at 85 % of rated speed, downshift where
     the lower gear would land at 85 % of the upshift speed (no hunting), never below 1.3 × idle."""
     up, down = [], []
@@ -420,8 +420,7 @@ def engine_speed_schedule(name: str, ratios: list[float], idle_rpm: float, rated
     return {
         "schema_version": SCHEMA_VERSION,
         "name": name,
-        "description": f"Turbine-speed schedule written by hdpt import vecto for {name}: upshift at 85 % of rated speed, "
-        "downshift below the speed after an upshift",
+        "description": f"Turbine-speed schedule written by {command} for {name}: upshift at 85 % of rated speed, downshift below the speed after an upshift",
         "kind": "engine_speed",
         "engine_speed": {"signal": "turbine", "upshift_rpm": up, "downshift_rpm": down},
     }
@@ -451,33 +450,49 @@ def import_vecto(path: str | Path, *, template: str = "hd16t", name: str | None 
     gearbox, conv, final = _gearbox(vgbx, notes, tmpl, t_max)
     body = _body(vveh, notes, tmpl)
     vname = _sanitize(name or p.stem)
-    ratios = [g["ratio"] for g in gearbox["gears"]]
-    sched = engine_speed_schedule(f"{vname}_engine_speed", ratios, engine["idle_speed_rpm"], engine["rated_speed_rpm"])
+    return assemble(
+        p,
+        tpath,
+        tmpl,
+        vname,
+        f"Imported from the VECTO job {p.name} by hdpt import vecto",
+        f"VECTO data from {p.name} and the files it names (derived from VECTO data, (c) European Commission, EUPL). "
+        f"Template for what VECTO does not describe: {tpath.name}. ",
+        notes,
+        {"engine": engine, "torque_converter": conv, "gearbox": gearbox, "final_drive": final, "body": body},
+        "hdpt import vecto",
+    )
+
+
+def assemble(source: Path, tpath: Path, tmpl: dict, vname: str, description: str, provenance: str, notes: list[str], parts: dict, command: str) -> Imported:
+    """An imported vehicle from its ``parts`` (engine, torque_converter, gearbox, final_drive, body) and the
+    template's controller, driver and anything else, with a turbine-speed schedule for its gears; checked
+    against hdpt's vehicle model (a ``UsageError`` naming ``source`` if the import is not valid)."""
+    engine = parts["engine"]
+    ratios = [g["ratio"] for g in parts["gearbox"]["gears"]]
+    sched = engine_speed_schedule(f"{vname}_engine_speed", ratios, engine["idle_speed_rpm"], engine["rated_speed_rpm"], command)
     veh = {
         "schema_version": SCHEMA_VERSION,
         "name": vname,
-        "description": f"Imported from the VECTO job {p.name} by hdpt import vecto",
-        "provenance": (
-            f"VECTO data from {p.name} and the files it names (derived from VECTO data, (c) European Commission, EUPL). "
-            f"Template for what VECTO does not describe: {tpath.name}. " + " ".join(f"[{n}]" for n in notes)
-        ),
+        "description": description,
+        "provenance": provenance + " ".join(f"[{n}]" for n in notes),
         "default_cycle": "ftp75",
         "default_schedule": sched["name"],
         "engine": engine,
         "engine_controller": copy.deepcopy(tmpl["engine_controller"]),
-        "torque_converter": conv,
-        "gearbox": gearbox,
-        "final_drive": final,
-        "body": body,
+        "torque_converter": parts["torque_converter"],
+        "gearbox": parts["gearbox"],
+        "final_drive": parts["final_drive"],
+        "body": parts["body"],
         "driver": copy.deepcopy(tmpl["driver"]),
     }
     for k in tmpl:
-        if k not in veh and k not in ("default_cycle", "default_schedule"):
+        if k not in veh:
             veh[k] = copy.deepcopy(tmpl[k])
     try:
         Vehicle.model_validate(veh, context={"base_dir": tpath.parent})
     except ValueError as exc:
-        raise UsageError(f"{p}: the imported vehicle is not valid for hdpt: {str(exc)[:1500]}") from None
+        raise UsageError(f"{source}: the imported vehicle is not valid for hdpt: {str(exc)[:1500]}") from None
     return Imported(veh, sched, vname, notes)
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from hdpt import __version__
 from hdpt.config import Cycle, Schedule, Vehicle
-from hdpt.errors import SimulationFault, UsageError
+from hdpt.errors import Interrupted, SimulationFault, UsageError
 from hdpt.units import MPH, RPM
 
 ALPHA_BOUNDS_DEG = (10.0, 80.0)
@@ -231,7 +231,13 @@ def optimize(
 
     def workers(fn, xs):
         xs = list(xs)
-        vals = map_fn(fn, xs)
+        try:
+            vals = map_fn(fn, xs)
+        except Interrupted as exc:
+            raise Interrupted(
+                f"interrupted after {count[0]} of the budget's {s.budget} evaluations (this generation's {len(xs)} unfinished); "
+                "nothing was written" + (f" ({exc})" if "died" in str(exc) or "cancelled" in str(exc) else "")
+            ) from None
         for v in vals:
             count[0] += 1
             best[0] = min(best[0], float(v))

@@ -106,6 +106,16 @@ def test_a_gear_sequence_naming_a_missing_gear_is_a_config_error(tmp_path):
     assert r.exit_code == 2 and "time_s" in r.output, r.output
 
 
+def test_gear_commands_after_the_cycles_end_are_named(tmp_path, udds300):
+    cyc = tmp_path / "udds300.yaml"
+    cyc.write_text(yaml.safe_dump(udds300.model_dump(mode="json", exclude_none=True)))
+    p = tmp_path / "seq.yaml"
+    p.write_text("schema_version: 1\nname: seq\nkind: gear_sequence\ngear_sequence:\n  time_s: [0, 20, 400, 900]\n  gear: [1, 2, 3, 2]\n")
+    r = CliRunner().invoke(main, ["run", "hd16t", "--cycle", str(cyc), "--schedule", str(p), "--no-log", "--stepping", "adaptive", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert "2 of the 4 gear commands of schedule seq come at or after the end of cycle" in r.output and "the first at 400 s" in r.output
+
+
 def test_rules_other_than_the_defaults_get_their_own_output_names(tmp_path, udds300):
     cyc = tmp_path / "udds300.yaml"
     cyc.write_text(yaml.safe_dump(udds300.model_dump(mode="json", exclude_none=True)))

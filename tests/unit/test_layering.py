@@ -24,7 +24,8 @@ ALLOWED = {
     "hil": {"api", "can", "compile", "config", "io", "plant", "sim", "summary"},  # hdpt hil / hdpt ecu over a CAN bus
     "project": {"config", "io"},  # hdpt init: a new project folder from the shipped data
     "vecto": {"config", "io"},  # hdpt import vecto: VECTO's files as an hdpt vehicle
-    "cli": {"api", "config", "hil", "io", "plant", "project", "study", "summary", "vecto"},
+    "fastsim_import": {"config", "vecto"},  # hdpt import fastsim: a FASTSim vehicle, written as vecto's imports are
+    "cli": {"api", "config", "fastsim_import", "hil", "io", "plant", "project", "study", "summary", "vecto"},
     "__main__": {"cli"},
 }
 PURE = ("model", "sim")  # the physics and the kernel: nothing of files, YAML, MCAP, CAN or click

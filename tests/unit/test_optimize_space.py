@@ -76,3 +76,27 @@ def test_weights_are_one_per_cycle_and_normalised():
     for bad in ("1,1", "1,x,1", "0,0,0", "1,-1,1", "1,inf,1"):
         with pytest.raises(UsageError, match="--weights"):
             opt.parse_weights(bad, 3)
+
+
+def test_an_interrupted_search_says_how_much_of_the_budget_it_had_spent():
+    from types import SimpleNamespace
+
+    from hdpt.errors import Interrupted
+
+    class Quadratic:
+        settings = opt.OptimizeSettings(budget=40, popsize=5)
+        space = SimpleNamespace(bounds=[(0.0, 1.0), (0.0, 1.0)])
+
+        def __call__(self, x):
+            return float(np.sum(np.asarray(x) ** 2))
+
+    calls = [0]
+
+    def map_fn(fn, xs):
+        calls[0] += 1
+        if calls[0] == 2:  # Ctrl-C during the second generation
+            raise Interrupted("interrupted: 3 of 10 simulations of this stage had finished")
+        return [fn(x) for x in xs]
+
+    with pytest.raises(Interrupted, match=r"after 10 of the budget's 40 evaluations \(this generation's 10 unfinished\); nothing was written"):
+        opt.optimize(Quadratic(), None, map_fn)

@@ -1,0 +1,229 @@
+"""``hdpt import fastsim``: a FASTSim 3 conventional vehicle (``.yaml`` or ``.json``) as an hdpt vehicle file.
+
+FASTSim (NREL's quasi-static simulator) describes a vehicle by its chassis and a power-based
+powertrain; a conventional one (``pt_type: Conv``) has
+
+* ``chassis``: ``drag_coef`` × ``frontal_area_square_meters``, ``wheel_rr_coef``,
+  ``wheel_radius_meters``, ``wheel_inertia_kilogram_square_meters`` per wheel × ``num_wheels``;
+* ``mass_kilograms`` (the whole vehicle), ``pwr_aux_base_watts`` (accessories);
+* ``pt_type.Conv.fc`` (the engine): ``pwr_out_max_watts``, ``pwr_idle_fuel_watts`` and
+  ``eff_interp_from_pwr_out`` — efficiency against the fraction of maximum power, with no speed;
+* ``pt_type.Conv.transmission.eff_interp``: one efficiency for the whole driveline.
+
+What FASTSim does not have — engine speeds and torques, gears, torque converter, clutches, throttle
+table, driver — comes from a template vehicle (``--template``, default the shipped hd16t), and is
+named in the file's ``provenance`` and in the report. The template's engine is scaled in torque to
+FASTSim's maximum power (its speeds kept), its fuel map rebuilt from FASTSim's efficiency curve
+(fuel power = output power / η(P/P_max), the idle fuel power at zero output: the same at every
+speed, as in FASTSim), its converter scaled with the torque so that the stall speed stays, and its
+final drive scaled with the wheel radius so that engine speed over vehicle speed stays.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from hdpt.config import load_vehicle, resolve_file
+from hdpt.config.yaml_io import read_limited
+from hdpt.errors import UsageError
+from hdpt.vecto import Imported, _sanitize, assemble
+
+MAX_BYTES = 2 * 1024 * 1024
+DEFAULTS_NOTE = "not in FASTSim, from the template vehicle"
+
+
+def _err(path: Path, msg: str) -> UsageError:
+    return UsageError(f"{path}: {msg}")
+
+
+def _read(path: Path) -> dict:
+    try:
+        raw = read_limited(path, "FASTSim vehicle file", MAX_BYTES)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise _err(path, "not UTF-8 text (a FASTSim vehicle is YAML or JSON)") from None
+    try:
+        doc = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except json.JSONDecodeError as exc:
+        raise _err(path, f"line {exc.lineno}: not valid JSON: {exc.msg}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        raise _err(path, f"{where}not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
+    except RecursionError:
+        raise _err(path, "nested too deeply") from None
+    if not isinstance(doc, dict):
+        raise _err(path, "expected a FASTSim vehicle (a mapping with chassis, pt_type and mass_kilograms)")
+    return doc
+
+
+def _get(doc: dict, keys: str, path: Path) -> Any:
+    cur: Any = doc
+    for k in keys.split("."):
+        if not isinstance(cur, dict) or k not in cur:
+            raise _err(path, f"{keys}: missing (a FASTSim 3 vehicle file has it)")
+        cur = cur[k]
+    return cur
+
+
+def _num(doc: dict, keys: str, path: Path, *, lo: float, hi: float) -> float:
+    v = _get(doc, keys, path)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _err(path, f"{keys}: expected a number, got {v!r}")
+    if not lo <= v <= hi:
+        raise _err(path, f"{keys}: {v:g} is outside {lo:g} … {hi:g}")
+    return float(v)
+
+
+def _curve(doc: dict, keys: str, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """FASTSim's 1-D interpolator (``data.grid[0]``, ``data.values``) as two arrays, checked."""
+    body = _get(doc, keys, path)
+    try:
+        grid = np.asarray(body["data"]["grid"][0], float)
+        vals = np.asarray(body["data"]["values"], float)
+    except (KeyError, IndexError, TypeError, ValueError):
+        raise _err(path, f"{keys}: expected FASTSim's interpolator (data.grid, data.values) of numbers") from None
+    if grid.ndim != 1 or grid.shape != vals.shape or len(grid) < 2:
+        raise _err(path, f"{keys}: grid and values must be two equally long lists (2 points at least)")
+    if not (np.all(np.isfinite(grid)) and np.all(np.isfinite(vals))) or np.any(np.diff(grid) <= 0):
+        raise _err(path, f"{keys}: the grid must be finite and increasing, the values finite")
+    if grid[0] < 0 or grid[-1] < 1.0 - 1e-9 or np.any(vals < 0) or np.any(vals > 1) or vals.max() <= 0:
+        raise _err(path, f"{keys}: expected efficiencies in [0, 1] over power fractions from 0 to 1")
+    return grid, vals
+
+
+def _engine(doc: dict, path: Path, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
+    fc = "pt_type.Conv.fc"
+    p_max = _num(doc, f"{fc}.pwr_out_max_watts", path, lo=1e3, hi=5e6)
+    p_idle = _num(doc, f"{fc}.pwr_idle_fuel_watts", path, lo=0.0, hi=1e6)
+    frac, eff = _curve(doc, f"{fc}.eff_interp_from_pwr_out", path)
+    eng = copy.deepcopy(tmpl["engine"])
+    scale = p_max / 1000.0 / float(eng["rated_power_kw"])
+    lhv = float(eng["fuel_lhv_mj_per_kg"]) * 1e6
+    fl_n = np.asarray(eng["full_load"]["speed_rpm"], float)
+    fl_t = np.asarray(eng["full_load"]["torque_nm"], float) * scale
+    mot_t = np.asarray(eng["motoring"]["torque_nm"], float) * scale
+    speeds = np.asarray(eng["fuel_map"]["speed_rpm"], float)
+    torques = np.linspace(0.0, math.ceil(fl_t.max() * 1.1 / 10.0) * 10.0, 25)
+    grid = np.empty((len(speeds), len(torques)))
+    eff_pos = float(eff[eff > 0].min())
+    for i, n in enumerate(speeds):
+        p_out = torques * n * math.pi / 30.0
+        e = np.interp(np.minimum(p_out / p_max, frac[-1]), frac, eff)
+        fuel_w = np.where(p_out > 0, p_out / np.maximum(e, eff_pos), p_idle)
+        grid[i] = np.maximum(fuel_w, p_idle) / lhv * 1000.0  # W → g/s of the template's fuel
+    grid = np.maximum.accumulate(grid, axis=1)
+    eng.update(
+        {
+            "source": (
+                f"Imported from FASTSim {path.name}: maximum power {p_max / 1000:g} kW; the template's full-load and motoring "
+                f"torque × {scale:.5f} on its speeds (FASTSim's engine has no speed); fuel map from FASTSim's efficiency against "
+                f"the power fraction and its idle fuel power {p_idle:g} W, the same at every speed"
+            ),
+            "rated_power_kw": p_max / 1000.0,
+            "inertia_kgm2": round(float(eng["inertia_kgm2"]) * scale, 4),
+            "full_load": {"speed_rpm": fl_n.tolist(), "torque_nm": fl_t.round(3).tolist()},
+            "motoring": {"speed_rpm": list(eng["motoring"]["speed_rpm"]), "torque_nm": mot_t.round(3).tolist()},
+            "fuel_map": {
+                "source": f"FASTSim {path.name}: fuel power = T·ω / η(T·ω / {p_max:g} W), at least the idle fuel power; g/s with the template's heating value",
+                "speed_rpm": speeds.tolist(),
+                "torque_nm": torques.round(3).tolist(),
+                "fuel_g_per_s": grid.round(6).tolist(),
+            },
+        }
+    )
+    aux = doc.get("pwr_aux_base_watts")
+    if isinstance(aux, (int, float)) and not isinstance(aux, bool) and math.isfinite(aux) and 0 <= aux <= 1e5:
+        eng["accessory_load"] = {"source": f"FASTSim {path.name} pwr_aux_base_watts, constant over speed", "power_kw": [float(aux) / 1000.0]}
+    else:
+        notes.append(f"accessory load: {DEFAULTS_NOTE}")
+    notes.append(
+        f"engine speeds, torque lag, inertia (× {scale:.3f}), fuel density and heating value: {DEFAULTS_NOTE} "
+        "(FASTSim's engine is a power and an efficiency curve)"
+    )
+    return eng, scale
+
+
+def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | None = None) -> Imported:
+    """Read a FASTSim 3 vehicle (YAML, or JSON from ``Vehicle.to_json``) into hdpt's vehicle and schedule dicts."""
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"{p}: no such file")
+    if p.suffix.lower() not in (".yaml", ".yml", ".json"):
+        raise UsageError(f"{p}: expected a FASTSim 3 vehicle file (.yaml or .json)")
+    doc = _read(p)
+    pt = _get(doc, "pt_type", p)
+    kinds = list(pt) if isinstance(pt, dict) else []
+    if kinds != ["Conv"]:
+        raise _err(p, f"pt_type is {kinds or pt!r}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
+    notes: list[str] = []
+    tpath = resolve_file(template, "vehicle")
+    tmpl: dict = yaml.safe_load(tpath.read_text())
+    load_vehicle(tpath)
+    engine, scale = _engine(doc, p, tmpl, notes)
+    ch = "chassis"
+    radius = _num(doc, f"{ch}.wheel_radius_meters", p, lo=0.1, hi=2.0)
+    n_wheels = _num(doc, f"{ch}.num_wheels", p, lo=2, hi=64)
+    body = copy.deepcopy(tmpl["body"])
+    body.update(
+        {
+            "source": f"FASTSim {p.name}: mass_kilograms, drag_coef × frontal area, wheel_rr_coef, wheel radius and inertia; brake: {DEFAULTS_NOTE}",
+            "mass_kg": _num(doc, "mass_kilograms", p, lo=100.0, hi=1e5),
+            "rolling_resistance_coefficient": _num(doc, f"{ch}.wheel_rr_coef", p, lo=0.0, hi=0.05),
+            "drag_area_m2": _num(doc, f"{ch}.drag_coef", p, lo=0.0, hi=3.0) * _num(doc, f"{ch}.frontal_area_square_meters", p, lo=0.1, hi=30.0),
+            "wheel_radius_m": radius,
+            "wheel_inertia_kgm2": _num(doc, f"{ch}.wheel_inertia_kilogram_square_meters", p, lo=0.0, hi=500.0) * n_wheels,
+        }
+    )
+    trans_eff = _get(doc, "pt_type.Conv.transmission.eff_interp", p)
+    if isinstance(trans_eff, dict):
+        _, vals = _curve(doc, "pt_type.Conv.transmission.eff_interp", p)
+        eta = float(np.mean(vals))
+        notes.append(f"transmission efficiency: FASTSim's curve taken at its mean {eta:.4f}")
+    elif isinstance(trans_eff, (int, float)) and not isinstance(trans_eff, bool):
+        eta = _num(doc, "pt_type.Conv.transmission.eff_interp", p, lo=0.5, hi=1.0)
+    else:
+        raise _err(p, "pt_type.Conv.transmission.eff_interp: expected an efficiency")
+    gearbox = copy.deepcopy(tmpl["gearbox"])
+    for g in gearbox["gears"]:
+        g["efficiency"] = eta
+    final = copy.deepcopy(tmpl["final_drive"])
+    r_scale = radius / float(tmpl["body"]["wheel_radius_m"])
+    final["side_ratio"] = round(float(final["side_ratio"]) * r_scale, 6)
+    final["efficiency"] = 1.0
+    conv = copy.deepcopy(tmpl["torque_converter"])
+    if conv.get("capacity_form") == "reference_torque":
+        conv["input_torque_at_reference_nm"] = [round(v * scale, 4) for v in conv["input_torque_at_reference_nm"]]
+        kept = conv.get("source", "")
+        conv["source"] = f"The template's converter, its reference torque × {scale:.5f} with the engine's torque (the stall speed kept). {kept}"
+        notes.append(f"torque converter: {DEFAULTS_NOTE}, its capacity scaled with the engine torque (× {scale:.3f})")
+    else:
+        notes.append(f"torque converter: {DEFAULTS_NOTE}, unscaled (its capacity form is {conv.get('capacity_form')})")
+    notes.append(
+        f"gears, clutches and shift pressure profiles: {DEFAULTS_NOTE}; every gear's efficiency is FASTSim's transmission efficiency "
+        f"{eta:g} and the final drive's 1 (FASTSim has one driveline efficiency); final drive side ratio × {r_scale:.4f} with the wheel radius"
+    )
+    notes.append(f"brake capability, driver, throttle table (α) and idle governor: {DEFAULTS_NOTE}")
+    vname = _sanitize(name or str(doc.get("name") or p.stem))
+    return assemble(
+        p,
+        tpath,
+        tmpl,
+        vname,
+        f"Imported from the FASTSim vehicle {p.name} ({doc.get('name', '')}) by hdpt import fastsim",
+        f"FASTSim 3 data from {p.name} (FASTSim: © Alliance for Energy Innovation, LLC (NREL), Apache-2.0). "
+        f"Template for what FASTSim does not describe: {tpath.name}. ",
+        notes,
+        {"engine": engine, "torque_converter": conv, "gearbox": gearbox, "final_drive": final, "body": body},
+        "hdpt import fastsim",
+    )
