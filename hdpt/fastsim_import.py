@@ -25,14 +25,14 @@ import copy
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
 
 from hdpt.config import load_vehicle, resolve_file
-from hdpt.config.yaml_io import read_limited
-from hdpt.errors import UsageError
+from hdpt.config.yaml_io import load_yaml, read_limited
+from hdpt.errors import ConfigError, UsageError
 from hdpt.vecto import Imported, _sanitize, assemble
 
 MAX_BYTES = 2 * 1024 * 1024
@@ -43,70 +43,74 @@ def _err(path: Path, msg: str) -> UsageError:
     return UsageError(f"{path}: {msg}")
 
 
-def _read(path: Path) -> dict:
-    try:
-        raw = read_limited(path, "FASTSim vehicle file", MAX_BYTES)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise _err(path, "not UTF-8 text (a FASTSim vehicle is YAML or JSON)") from None
-    try:
-        doc = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except json.JSONDecodeError as exc:
-        raise _err(path, f"line {exc.lineno}: not valid JSON: {exc.msg}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        raise _err(path, f"{where}not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
-    except RecursionError:
-        raise _err(path, "nested too deeply") from None
-    if not isinstance(doc, dict):
-        raise _err(path, "expected a FASTSim vehicle (a mapping with chassis, pt_type and mass_kilograms)")
-    return doc
+class _Doc:
+    """The parsed file with the line of each key (YAML) for errors that name file, line and key path."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.line_of: Callable[[tuple], int | None] = lambda loc: None
+        if path.suffix.lower() == ".json":
+            try:
+                raw = read_limited(path, "FASTSim vehicle file", MAX_BYTES)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+            try:
+                self.data = json.loads(raw.decode("utf-8"))
+            except UnicodeDecodeError:
+                raise _err(path, "not UTF-8 text (a FASTSim vehicle is YAML or JSON)") from None
+            except json.JSONDecodeError as exc:
+                raise ConfigError(str(path), [("", exc.lineno, f"not valid JSON: {exc.msg}")]) from None
+            except (ValueError, RecursionError) as exc:
+                raise _err(path, f"not valid JSON ({type(exc).__name__})") from None
+        else:
+            loaded = load_yaml(path)  # size limit, alias bombs, duplicate keys, line numbers
+            self.data, self.line_of = loaded.data, loaded.line_of
+        if not isinstance(self.data, dict):
+            raise ConfigError(str(path), [("", 1, "expected a FASTSim vehicle (a mapping with chassis, pt_type and mass_kilograms)")])
+
+    def error(self, keys: str, msg: str) -> ConfigError:
+        return ConfigError(str(self.path), [(keys, self.line_of(tuple(keys.split("."))), msg)])
+
+    def get(self, keys: str) -> Any:
+        cur: Any = self.data
+        for k in keys.split("."):
+            if not isinstance(cur, dict) or k not in cur:
+                raise self.error(keys, "missing (a FASTSim 3 vehicle file has it)")
+            cur = cur[k]
+        return cur
+
+    def num(self, keys: str, *, lo: float, hi: float) -> float:
+        v = self.get(keys)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(keys, f"expected a number, got {str(v)[:40]!r}")
+        if not lo <= v <= hi:
+            raise self.error(keys, f"{v:g} is outside {lo:g} … {hi:g}")
+        return float(v)
 
 
-def _get(doc: dict, keys: str, path: Path) -> Any:
-    cur: Any = doc
-    for k in keys.split("."):
-        if not isinstance(cur, dict) or k not in cur:
-            raise _err(path, f"{keys}: missing (a FASTSim 3 vehicle file has it)")
-        cur = cur[k]
-    return cur
-
-
-def _num(doc: dict, keys: str, path: Path, *, lo: float, hi: float) -> float:
-    v = _get(doc, keys, path)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _err(path, f"{keys}: expected a number, got {v!r}")
-    if not lo <= v <= hi:
-        raise _err(path, f"{keys}: {v:g} is outside {lo:g} … {hi:g}")
-    return float(v)
-
-
-def _curve(doc: dict, keys: str, path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _curve(doc: _Doc, keys: str) -> tuple[np.ndarray, np.ndarray]:
     """FASTSim's 1-D interpolator (``data.grid[0]``, ``data.values``) as two arrays, checked."""
-    body = _get(doc, keys, path)
+    body = doc.get(keys)
     try:
         grid = np.asarray(body["data"]["grid"][0], float)
         vals = np.asarray(body["data"]["values"], float)
     except (KeyError, IndexError, TypeError, ValueError):
-        raise _err(path, f"{keys}: expected FASTSim's interpolator (data.grid, data.values) of numbers") from None
+        raise doc.error(keys, "expected FASTSim's interpolator (data.grid, data.values) of numbers") from None
     if grid.ndim != 1 or grid.shape != vals.shape or len(grid) < 2:
-        raise _err(path, f"{keys}: grid and values must be two equally long lists (2 points at least)")
+        raise doc.error(keys, "grid and values must be two equally long lists (2 points at least)")
     if not (np.all(np.isfinite(grid)) and np.all(np.isfinite(vals))) or np.any(np.diff(grid) <= 0):
-        raise _err(path, f"{keys}: the grid must be finite and increasing, the values finite")
+        raise doc.error(keys, "the grid must be finite and increasing, the values finite")
     if grid[0] < 0 or grid[-1] < 1.0 - 1e-9 or np.any(vals < 0) or np.any(vals > 1) or vals.max() <= 0:
-        raise _err(path, f"{keys}: expected efficiencies in [0, 1] over power fractions from 0 to 1")
+        raise doc.error(keys, "expected efficiencies in [0, 1] over power fractions from 0 to 1")
     return grid, vals
 
 
-def _engine(doc: dict, path: Path, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
+def _engine(doc: _Doc, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
     fc = "pt_type.Conv.fc"
-    p_max = _num(doc, f"{fc}.pwr_out_max_watts", path, lo=1e3, hi=5e6)
-    p_idle = _num(doc, f"{fc}.pwr_idle_fuel_watts", path, lo=0.0, hi=1e6)
-    frac, eff = _curve(doc, f"{fc}.eff_interp_from_pwr_out", path)
+    path = doc.path
+    p_max = doc.num(f"{fc}.pwr_out_max_watts", lo=1e3, hi=5e6)
+    p_idle = doc.num(f"{fc}.pwr_idle_fuel_watts", lo=0.0, hi=1e6)
+    frac, eff = _curve(doc, f"{fc}.eff_interp_from_pwr_out")
     eng = copy.deepcopy(tmpl["engine"])
     scale = p_max / 1000.0 / float(eng["rated_power_kw"])
     lhv = float(eng["fuel_lhv_mj_per_kg"]) * 1e6
@@ -142,7 +146,7 @@ def _engine(doc: dict, path: Path, tmpl: dict, notes: list[str]) -> tuple[dict, 
             },
         }
     )
-    aux = doc.get("pwr_aux_base_watts")
+    aux = doc.data.get("pwr_aux_base_watts")
     if isinstance(aux, (int, float)) and not isinstance(aux, bool) and math.isfinite(aux) and 0 <= aux <= 1e5:
         eng["accessory_load"] = {"source": f"FASTSim {path.name} pwr_aux_base_watts, constant over speed", "power_kw": [float(aux) / 1000.0]}
     else:
@@ -161,39 +165,39 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
         raise UsageError(f"{p}: no such file")
     if p.suffix.lower() not in (".yaml", ".yml", ".json"):
         raise UsageError(f"{p}: expected a FASTSim 3 vehicle file (.yaml or .json)")
-    doc = _read(p)
-    pt = _get(doc, "pt_type", p)
+    doc = _Doc(p)
+    pt = doc.get("pt_type")
     kinds = list(pt) if isinstance(pt, dict) else []
     if kinds != ["Conv"]:
-        raise _err(p, f"pt_type is {kinds or pt!r}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
+        raise doc.error("pt_type", f"{kinds or str(pt)[:40]!r}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
     notes: list[str] = []
     tpath = resolve_file(template, "vehicle")
+    load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
     tmpl: dict = yaml.safe_load(tpath.read_text())
-    load_vehicle(tpath)
-    engine, scale = _engine(doc, p, tmpl, notes)
+    engine, scale = _engine(doc, tmpl, notes)
     ch = "chassis"
-    radius = _num(doc, f"{ch}.wheel_radius_meters", p, lo=0.1, hi=2.0)
-    n_wheels = _num(doc, f"{ch}.num_wheels", p, lo=2, hi=64)
+    radius = doc.num(f"{ch}.wheel_radius_meters", lo=0.1, hi=2.0)
+    n_wheels = doc.num(f"{ch}.num_wheels", lo=2, hi=64)
     body = copy.deepcopy(tmpl["body"])
     body.update(
         {
             "source": f"FASTSim {p.name}: mass_kilograms, drag_coef × frontal area, wheel_rr_coef, wheel radius and inertia; brake: {DEFAULTS_NOTE}",
-            "mass_kg": _num(doc, "mass_kilograms", p, lo=100.0, hi=1e5),
-            "rolling_resistance_coefficient": _num(doc, f"{ch}.wheel_rr_coef", p, lo=0.0, hi=0.05),
-            "drag_area_m2": _num(doc, f"{ch}.drag_coef", p, lo=0.0, hi=3.0) * _num(doc, f"{ch}.frontal_area_square_meters", p, lo=0.1, hi=30.0),
+            "mass_kg": doc.num("mass_kilograms", lo=100.0, hi=1e5),
+            "rolling_resistance_coefficient": doc.num(f"{ch}.wheel_rr_coef", lo=0.0, hi=0.05),
+            "drag_area_m2": doc.num(f"{ch}.drag_coef", lo=0.0, hi=3.0) * doc.num(f"{ch}.frontal_area_square_meters", lo=0.1, hi=30.0),
             "wheel_radius_m": radius,
-            "wheel_inertia_kgm2": _num(doc, f"{ch}.wheel_inertia_kilogram_square_meters", p, lo=0.0, hi=500.0) * n_wheels,
+            "wheel_inertia_kgm2": doc.num(f"{ch}.wheel_inertia_kilogram_square_meters", lo=0.0, hi=500.0) * n_wheels,
         }
     )
-    trans_eff = _get(doc, "pt_type.Conv.transmission.eff_interp", p)
+    trans_eff = doc.get("pt_type.Conv.transmission.eff_interp")
     if isinstance(trans_eff, dict):
-        _, vals = _curve(doc, "pt_type.Conv.transmission.eff_interp", p)
+        _, vals = _curve(doc, "pt_type.Conv.transmission.eff_interp")
         eta = float(np.mean(vals))
         notes.append(f"transmission efficiency: FASTSim's curve taken at its mean {eta:.4f}")
     elif isinstance(trans_eff, (int, float)) and not isinstance(trans_eff, bool):
-        eta = _num(doc, "pt_type.Conv.transmission.eff_interp", p, lo=0.5, hi=1.0)
+        eta = doc.num("pt_type.Conv.transmission.eff_interp", lo=0.5, hi=1.0)
     else:
-        raise _err(p, "pt_type.Conv.transmission.eff_interp: expected an efficiency")
+        raise doc.error("pt_type.Conv.transmission.eff_interp", "expected an efficiency")
     gearbox = copy.deepcopy(tmpl["gearbox"])
     for g in gearbox["gears"]:
         g["efficiency"] = eta
@@ -214,13 +218,13 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
         f"{eta:g} and the final drive's 1 (FASTSim has one driveline efficiency); final drive side ratio × {r_scale:.4f} with the wheel radius"
     )
     notes.append(f"brake capability, driver, throttle table (α) and idle governor: {DEFAULTS_NOTE}")
-    vname = _sanitize(name or str(doc.get("name") or p.stem))
+    vname = _sanitize(name or str(doc.data.get("name") or p.stem))
     return assemble(
         p,
         tpath,
         tmpl,
         vname,
-        f"Imported from the FASTSim vehicle {p.name} ({doc.get('name', '')}) by hdpt import fastsim",
+        f"Imported from the FASTSim vehicle {p.name} ({doc.data.get('name', '')}) by hdpt import fastsim",
         f"FASTSim 3 data from {p.name} (FASTSim: © Alliance for Energy Innovation, LLC (NREL), Apache-2.0). "
         f"Template for what FASTSim does not describe: {tpath.name}. ",
         notes,

@@ -434,8 +434,8 @@ def import_vecto(path: str | Path, *, template: str = "hd16t", name: str | None 
         raise UsageError(f"{p}: no such file")
     notes: list[str] = []
     tpath = resolve_file(template, "vehicle")
+    load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
     tmpl: dict = yaml.safe_load(tpath.read_text())
-    load_vehicle(tpath)
     if p.suffix.lower() == ".vecto":
         job = _json(p)
         vveh = _file(p.parent, job.get("VehicleFile"), "vehicle (.vveh)", p)

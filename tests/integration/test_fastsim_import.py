@@ -17,6 +17,7 @@ from tests.conftest import ROOT
 
 VEH = ROOT / "tests" / "data" / "fastsim" / "2026_Chrysler_Pacifica_Select.yaml"
 HD16T = yaml.safe_load((ROOT / "vehicles" / "hd16t.yaml").read_text())
+ALIAS_BOMB = "a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n" for i in range(1, 9))
 FASTSIM_UDDS_FUEL_MJ = 36.595  # FASTSim 3.1.0 on its own UDDS with this vehicle (bench/bench_fastsim.py, this repository's README)
 
 
@@ -108,12 +109,14 @@ def test_bad_fastsim_input_is_exit_2_with_the_key_and_nothing_written(tmp_path, 
 @pytest.mark.parametrize(
     ("name", "text", "message"),
     [
-        ("v.yaml", "chassis: [1, 2\n", "line 2: not valid YAML"),
-        ("v.json", '{"chassis": ', "line 1: not valid JSON"),
-        ("v.yaml", "- 1\n- 2\n", "expected a FASTSim vehicle"),
+        ("v.yaml", "chassis: [1, 2\n", "v.yaml:2: malformed YAML"),
+        ("v.json", '{"chassis": ', "v.json:1: not valid JSON"),
+        ("v.yaml", "- 1\n- 2\n", "expected a mapping of keys at the top level"),
+        ("v.json", "[1, 2]", "expected a FASTSim vehicle"),
+        ("v.yaml", ALIAS_BOMB, "values after expanding aliases"),
         ("v.csv", "a,b\n", "expected a FASTSim 3 vehicle file"),
     ],
-    ids=["yaml", "json", "list", "suffix"],
+    ids=["yaml", "json", "list", "json-list", "alias-bomb"] + ["suffix"],
 )
 def test_unreadable_fastsim_files_are_exit_2(tmp_path, name, text, message):
     f = tmp_path / name
