@@ -2,8 +2,8 @@
 
 One JSON channel per subsystem with a JSON Schema in Foxglove's subset (objects, numbers,
 integers; no unions, ``$ref`` or nulls), log times in nanoseconds since the Unix epoch (the run's
-wall-clock start plus simulated time), zstd chunks with summary and indexes (the ``mcap`` writer's
-defaults), shift and fault events on ``/events`` as ``foxglove.Log``, and the resolved
+wall-clock start plus simulated time), zstd chunks (level 1, ``ZSTD_LEVEL``) with summary and indexes (the ``mcap`` writer's
+defaults otherwise), shift and fault events on ``/events`` as ``foxglove.Log``, and the resolved
 configuration attached and summarised in metadata.
 """
 
@@ -13,6 +13,7 @@ import json
 import struct
 from typing import Any, BinaryIO, Sequence
 
+import mcap.writer as _mcap_writer
 import numpy as np
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
@@ -22,6 +23,32 @@ from hdpt import __version__
 from hdpt._jit_cache import call_rebuilding
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
+
+ZSTD_LEVEL = 1
+
+
+class _ZstdAtLevel:
+    """What ``mcap.writer`` sees as its ``zstandard`` module: the same, with ``compress`` at ``ZSTD_LEVEL``.
+
+    mcap 1.x compresses each chunk with ``zstandard.compress(data)``, zstd's default level 3. On hdpt's
+    JSON chunks level 1 is both faster and smaller (the 50 Hz FTP-75 log's 154 MB of chunks: 0.42 s and
+    9.98 MB against 0.84 s and 11.68 MB here). A module attribute of mcap's is private: if a release
+    drops it, nothing is replaced and chunks are compressed at mcap's own level
+    (tests/unit/test_tooling.py checks it in the installed mcap).
+    """
+
+    def __init__(self, module: Any):
+        self._module = module
+
+    def compress(self, data: bytes) -> bytes:
+        return self._module.compress(data, level=ZSTD_LEVEL)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+
+if getattr(_mcap_writer, "zstandard", None) is not None and not isinstance(_mcap_writer.zstandard, _ZstdAtLevel):
+    _mcap_writer.zstandard = _ZstdAtLevel(_mcap_writer.zstandard)  # type: ignore[assignment]
 
 
 class _BlockMessageIndex(MessageIndex):

@@ -142,6 +142,36 @@ def test_mcap_writer_internals_fastwriter_relies_on():
     assert isinstance(stats.channel_message_counts, defaultdict)  # FastWriter adds to unseen channel ids
 
 
+def test_mcap_compresses_chunks_at_hdpts_zstd_level():
+    """mcap.writer compresses through its module attribute ``zstandard``, which hdpt.io.mcap_log
+    wraps to set the level: the chunks of a written file are level-1 frames that mcap reads back."""
+    import mcap.writer
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    from hdpt.io.mcap_log import ZSTD_LEVEL, FastWriter, _ZstdAtLevel
+
+    assert isinstance(mcap.writer.zstandard, _ZstdAtLevel), "mcap.writer has no module attribute zstandard any more"
+    calls = []
+    real = mcap.writer.zstandard._module
+    mcap.writer.zstandard._module = type("Spy", (), {"compress": staticmethod(lambda d, level: calls.append(level) or real.compress(d, level=level))})
+    try:
+        out = io.BytesIO()
+        w = FastWriter(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="/t", message_encoding="json", schema_id=sid)
+        for k in range(50):
+            w.add_message(cid, log_time=k, data=b'{"x":%d}' % k, publish_time=k)
+        w.finish()
+    finally:
+        mcap.writer.zstandard._module = real
+    assert calls == [ZSTD_LEVEL] == [1]
+    assert [m.data for _, _, m in make_reader(io.BytesIO(out.getvalue())).iter_messages()] == [b'{"x":%d}' % k for k in range(50)]
+    assert zstandard.compress(b"x" * 1000, level=1) == real.compress(b"x" * 1000, level=ZSTD_LEVEL)
+
+
 def test_fastwriter_bulk_path_writes_what_the_library_writes(monkeypatch):
     """The same messages through the library's add_message and through FastWriter.add_records
     give the same file, byte for byte: chunk, message indexes, statistics and summary."""
