@@ -4,6 +4,8 @@
   IR level, so a phase costs nothing over writing its lines into the loop, yet each phase can be
   called (and tested) on its own from Python.
 * ``compiled``: an entry point called from Python (the kernel's segment loop and its helpers).
+* ``released``: an entry point that releases the GIL while it runs, so that Python threads can run
+  it side by side (the log encoder, ``hdpt.io.encode``).
 
 Both cache the machine code on disk (``hdpt._jit_cache`` picks the folder) and compile without
 numba's reference-counting runtime (NRT). The kernel allocates nothing, so it needs no NRT; without
@@ -46,3 +48,8 @@ def inlined(fn: F) -> F:
 def compiled(fn: F) -> F:
     """An entry point compiled on its own (called from Python)."""
     return njit(**FLAGS)(fn)
+
+
+def released(fn: F) -> F:
+    """An entry point that runs without the GIL (threads may call it at once on separate buffers)."""
+    return njit(nogil=True, **FLAGS)(fn)

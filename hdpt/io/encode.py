@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from hdpt._jit import compiled, inlined
+from hdpt._jit import inlined, released
 
 _POW10 = np.array([float(f"1e{k}") for k in range(-310, 310)])  # _POW10[k + 310] = 10**k (inf above 1e308)
 _POW10_OFFSET = 310
@@ -137,7 +137,7 @@ def _put_digits(buf, pos, v, n):
     return pos + n
 
 
-@compiled
+@released
 def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns):
     """Encode every row as one Message record per channel.
 

@@ -10,7 +10,9 @@ configuration attached and summarised in metadata.
 from __future__ import annotations
 
 import json
+import os
 import struct
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, BinaryIO, Sequence
 
 import mcap.writer as _mcap_writer
@@ -49,6 +51,19 @@ class _ZstdAtLevel:
 
 if getattr(_mcap_writer, "zstandard", None) is not None and not isinstance(_mcap_writer.zstandard, _ZstdAtLevel):
     _mcap_writer.zstandard = _ZstdAtLevel(_mcap_writer.zstandard)  # type: ignore[assignment]
+
+
+ENCODE_THREADS_MIN_BATCHES = 4  # blocks of at least this many batches are encoded on threads (RunLog._write_block)
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _encoder_pool() -> ThreadPoolExecutor:
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="hdpt-log-encode"))
+    return _POOL[0]
+
+
+os.register_at_fork(after_in_child=_POOL.clear)  # a forked worker (the study pool) starts its own threads
 
 
 class _BlockMessageIndex(MessageIndex):
@@ -304,7 +319,8 @@ class RunLog:
             self._channel_ns[cid] = ns
             parts.append((ns, order, cid, data))
         if rows.shape[0]:
-            block, offsets, times, cids = self._encode_records(np.ascontiguousarray(rows))
+            block, offsets, times, cids = self._encode_batch(np.ascontiguousarray(rows), self.seq)
+            self.seq += rows.shape[0]
             ends = np.append(offsets[1:], len(block)).tolist()
             for off, end, ns, cid in zip(offsets.tolist(), ends, times.tolist(), cids.tolist()):
                 parts.append((ns, 1, -1 - cid, block[off:end]))  # a whole record already
@@ -326,39 +342,35 @@ class RunLog:
             self.w.add_records(bytes(out), np.array(offs, np.int64), np.array(tms, np.int64), np.array(chs, np.int64))
             self.last_ns = max(self.last_ns, max(tms))
 
-    def _encode_records(self, rows: np.ndarray) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray]:
-        """Message records of the rows' channels: (bytes, record offsets, log times, channel ids)."""
+    def _encode_batch(self, rows: np.ndarray, seq0: int) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray]:
+        """One batch of rows as Message records (bytes, offsets, log times, channel ids); runs without the GIL."""
         first, cols, kinds, lit, lit_off = self.layout
         nch = len(self.channel_ids)
         n = rows.shape[0]
         buf = np.empty(self.max_row_bytes * n, np.uint8)
         rec_off = np.empty(n * nch, np.int64)
         rec_ns = np.empty(n, np.int64)
-        used, bad = call_rebuilding(
-            encode_rows, rows, int(LOG.time_s), self.start_ns, self.seq, self.channel_ids, first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns
-        )
+        args = (rows, int(LOG.time_s), self.start_ns, seq0, self.channel_ids, first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns)
+        used, bad = call_rebuilding(encode_rows, *args)
         if bad:
             raise ValueError(f"{bad} non-finite values in log rows near t = {rows[0, LOG.time_s]:.3f} s")
-        self.seq += n
         return buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n)
 
     def _write_block(self, rows: np.ndarray, batch: int = 400) -> None:
-        first, cols, kinds, lit, lit_off = self.layout
-        nch = len(self.channel_ids)
-        for b0 in range(0, rows.shape[0], batch):
-            sub = np.ascontiguousarray(rows[b0 : b0 + batch])
-            n = sub.shape[0]
-            buf = np.empty(self.max_row_bytes * n, np.uint8)
-            rec_off = np.empty(n * nch, np.int64)
-            rec_ns = np.empty(n, np.int64)
-            used, bad = call_rebuilding(
-                encode_rows, sub, LOG.time_s, self.start_ns, self.seq, self.channel_ids, first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns
-            )
-            if bad:
-                raise ValueError(f"{bad} non-finite values in log rows near t = {sub[0, LOG.time_s]:.3f} s")
-            self.w.add_records(buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n))
-            self.seq += n
-            self.last_ns = max(self.last_ns, int(rec_ns[-1]))
+        """Rows in batches of ``batch`` (about a chunk's worth of records at a time). A block of many
+        batches is encoded by two threads ahead of the writer, which meanwhile appends and compresses
+        (the encoder and zstd both run without the GIL): a 50 Hz FTP-75 log's encoding and compression
+        overlap on two cores. Small blocks (``hdpt hil``'s per tick) stay on this thread."""
+        starts = list(range(0, rows.shape[0], batch))
+        jobs = [(np.ascontiguousarray(rows[b0 : b0 + batch]), self.seq + b0) for b0 in starts]
+        if len(jobs) >= ENCODE_THREADS_MIN_BATCHES:
+            results = _encoder_pool().map(lambda job: self._encode_batch(*job), jobs)
+        else:
+            results = (self._encode_batch(*job) for job in jobs)
+        for (sub, _), (block, offsets, times_ns, channel_ids) in zip(jobs, results):
+            self.w.add_records(block, offsets, times_ns, channel_ids)
+            self.seq += sub.shape[0]
+            self.last_ns = max(self.last_ns, int(times_ns[-1]))
 
     def finish(self, summary_metadata: dict[str, str] | None = None) -> None:
         if summary_metadata:
