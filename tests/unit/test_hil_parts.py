@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import threading
 
 import can
 import numpy as np
@@ -172,3 +173,29 @@ def test_fd_frames_a_driver_that_fails_anyhow_and_address_clashes_are_refused(mo
     for sa in (0x00, 0x03):
         with pytest.raises(UsageError, match="plant's own address"):
             H.check_hil_options(replace(H.HilOptions(), controller_sa=sa), 50.0)
+
+
+def test_a_block_encoded_on_threads_is_the_file_written_row_block_by_row_block(monkeypatch):
+    """RunLog encodes a block of many batches on two threads ahead of the writer; the file must be
+    byte for byte the one the same rows make on this thread (mutation: a batch's sequence number
+    or order off by one fails it)."""
+    from hdpt.io import mcap_log
+
+    rng = np.random.default_rng(3)
+    rows = rng.normal(size=(3000, log_width(1)))
+    rows[:, LOG.time_s] = np.arange(3000) * 0.02
+
+    def write(threads: bool) -> bytes:
+        monkeypatch.setattr(mcap_log, "ENCODE_THREADS_MIN_BATCHES", 4 if threads else 10**9)
+        calls = []
+        real = mcap_log.RunLog._encode_batch
+        monkeypatch.setattr(mcap_log.RunLog, "_encode_batch", lambda self, r, s: calls.append(threading.current_thread().name) or real(self, r, s))
+        buf = io.BytesIO()
+        log = RunLog(buf, start_ns=10**18, clutches=("A",), config={}, run_metadata={}, chunk_bytes=64 * 1024)
+        log.write_rows(rows, [(12.345, INFO, "shift", "gearbox")])
+        log.finish()
+        # the 617 rows before the event are two batches (this thread), the 2,383 after it six (threads)
+        assert sum(n.startswith("hdpt-log-encode") for n in calls) == (6 if threads else 0) and len(calls) == 8
+        return buf.getvalue()
+
+    assert write(True) == write(False)
