@@ -105,7 +105,7 @@ def _curve(doc: _Doc, keys: str) -> tuple[np.ndarray, np.ndarray]:
     return grid, vals
 
 
-def _engine(doc: _Doc, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
+def _engine(doc: _Doc, tmpl: dict, lhv_mj_per_kg: float, notes: list[str]) -> tuple[dict, float]:
     fc = "pt_type.Conv.fc"
     path = doc.path
     p_max = doc.num(f"{fc}.pwr_out_max_watts", lo=1e3, hi=5e6)
@@ -113,7 +113,7 @@ def _engine(doc: _Doc, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
     frac, eff = _curve(doc, f"{fc}.eff_interp_from_pwr_out")
     eng = copy.deepcopy(tmpl["engine"])
     scale = p_max / 1000.0 / float(eng["rated_power_kw"])
-    lhv = float(eng["fuel_lhv_mj_per_kg"]) * 1e6
+    lhv = lhv_mj_per_kg * 1e6
     fl_n = np.asarray(eng["full_load"]["speed_rpm"], float)
     fl_t = np.asarray(eng["full_load"]["torque_nm"], float) * scale
     mot_t = np.asarray(eng["motoring"]["torque_nm"], float) * scale
@@ -151,10 +151,18 @@ def _engine(doc: _Doc, tmpl: dict, notes: list[str]) -> tuple[dict, float]:
         eng["accessory_load"] = {"source": f"FASTSim {path.name} pwr_aux_base_watts, constant over speed", "power_kw": [float(aux) / 1000.0]}
     else:
         notes.append(f"accessory load: {DEFAULTS_NOTE}")
+    if "torque_time_constant" in eng:
+        eng["torque_time_constant"]["source"] = f"The template's torque lag, unscaled ({DEFAULTS_NOTE})"
     notes.append(
-        f"engine speeds, torque lag, inertia (× {scale:.3f}), fuel density and heating value: {DEFAULTS_NOTE} "
-        "(FASTSim's engine is a power and an efficiency curve)"
+        f"engine speeds (idle {eng['idle_speed_rpm']:g}, rated {eng['rated_speed_rpm']:g} rpm), torque lag and inertia (× {scale:.3f}): "
+        f"{DEFAULTS_NOTE} (FASTSim's engine is a power and an efficiency curve): a {p_max / 1000:g} kW engine with the template's speeds"
     )
+    notes.append(
+        f"fuel density and heating value: the template's ({lhv_mj_per_kg:g} MJ/kg): litres, L/100 km and mpg are of that fuel, "
+        "compare fuel energy (kg × heating value) with FASTSim's"
+    )
+    if p_idle == 0:
+        notes.append("idle fuel power 0 in FASTSim: the fuel map burns nothing at zero torque")
     return eng, scale
 
 
@@ -169,12 +177,19 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     pt = doc.get("pt_type")
     kinds = list(pt) if isinstance(pt, dict) else []
     if kinds != ["Conv"]:
-        raise doc.error("pt_type", f"{kinds or str(pt)[:40]!r}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
+        what = ", ".join(str(k) for k in kinds) if kinds else repr(str(pt)[:40])
+        raise doc.error("pt_type", f"{what}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
     notes: list[str] = []
     tpath = resolve_file(template, "vehicle")
-    load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
+    template_model = load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
     tmpl: dict = yaml.safe_load(tpath.read_text())
-    engine, scale = _engine(doc, tmpl, notes)
+    engine, scale = _engine(doc, tmpl, template_model.engine.fuel_lhv_mj_per_kg, notes)
+    ignored = [k for k in ("cabin", "hvac") if doc.data.get(k) not in (None, "None")]
+    fc_body = (doc.data.get("pt_type") or {}).get("Conv", {}).get("fc", {})
+    if isinstance(fc_body, dict) and fc_body.get("thrml") not in (None, "None"):
+        ignored.append("pt_type.Conv.fc.thrml")
+    if ignored:
+        notes.append(f"not imported: FASTSim's {', '.join(ignored)} (thermal models, cabin and HVAC: hdpt has none)")
     ch = "chassis"
     radius = doc.num(f"{ch}.wheel_radius_meters", lo=0.1, hi=2.0)
     n_wheels = doc.num(f"{ch}.num_wheels", lo=2, hi=64)
@@ -201,6 +216,10 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     gearbox = copy.deepcopy(tmpl["gearbox"])
     for g in gearbox["gears"]:
         g["efficiency"] = eta
+    gearbox["source"] = (
+        f"The template {tpath.name}'s gear ratios, clutches, friction packs, shift settings and pressure profiles ({DEFAULTS_NOTE}); "
+        f"every gear's efficiency is FASTSim {p.name}'s transmission efficiency {eta:g}"
+    )
     final = copy.deepcopy(tmpl["final_drive"])
     r_scale = radius / float(tmpl["body"]["wheel_radius_m"])
     final["side_ratio"] = round(float(final["side_ratio"]) * r_scale, 6)
@@ -208,8 +227,10 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     conv = copy.deepcopy(tmpl["torque_converter"])
     if conv.get("capacity_form") == "reference_torque":
         conv["input_torque_at_reference_nm"] = [round(v * scale, 4) for v in conv["input_torque_at_reference_nm"]]
-        kept = conv.get("source", "")
-        conv["source"] = f"The template's converter, its reference torque × {scale:.5f} with the engine's torque (the stall speed kept). {kept}"
+        conv["source"] = (
+            f"The template {tpath.name}'s converter ({DEFAULTS_NOTE}): its torque ratio, and its reference torque × {scale:.5f} "
+            "with the engine's torque, so that full-throttle stall stays at the template's engine speed"
+        )
         notes.append(f"torque converter: {DEFAULTS_NOTE}, its capacity scaled with the engine torque (× {scale:.3f})")
     else:
         notes.append(f"torque converter: {DEFAULTS_NOTE}, unscaled (its capacity form is {conv.get('capacity_form')})")

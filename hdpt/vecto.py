@@ -420,7 +420,8 @@ def engine_speed_schedule(name: str, ratios: list[float], idle_rpm: float, rated
     return {
         "schema_version": SCHEMA_VERSION,
         "name": name,
-        "description": f"Turbine-speed schedule written by {command} for {name}: upshift at 85 % of rated speed, downshift below the speed after an upshift",
+        "description": f"Turbine-speed schedule written by {command} for {name.removesuffix('_engine_speed')}: upshift at 85 % of rated speed, "
+        "downshift below the speed after an upshift",
         "kind": "engine_speed",
         "engine_speed": {"signal": "turbine", "upshift_rpm": up, "downshift_rpm": down},
     }

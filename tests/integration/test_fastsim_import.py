@@ -124,3 +124,11 @@ def test_unreadable_fastsim_files_are_exit_2(tmp_path, name, text, message):
     r = CliRunner().invoke(main, ["import", "fastsim", str(f), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2, r.output
     assert message in r.output and "Traceback" not in r.output
+
+
+def test_any_shipped_vehicle_serves_as_the_template():
+    """The city bus leaves the fuel's heating value at its default: the import takes the validated one."""
+    imp = import_fastsim(VEH, template="citybus")
+    assert imp.vehicle["body"]["mass_kg"] == 2398.14286
+    assert "citybus.yaml" in imp.vehicle["provenance"] and "heating value" in " ".join(imp.notes)
+    assert "for 2026_Chrysler_Pacifica_Select:" in imp.schedule["description"]
