@@ -985,6 +985,7 @@ def _report_import(imp, source: str, what: str, out_dir) -> None:
     from hdpt.vecto import write_imported
 
     paths = write_imported(imp, out_dir)
+    source = str(source).encode("utf-8", "replace").decode("utf-8")  # a file name's undecodable bytes
     click.echo(f"{imp.name}: from {what} {source}; not in {what}, or changed on the way (also in the file's provenance):")
     for n in imp.notes:
         click.echo(f"  - {n}")

@@ -28,19 +28,28 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import yaml
 
-from hdpt.config import load_vehicle, resolve_file
 from hdpt.config.yaml_io import load_yaml, read_limited
 from hdpt.errors import ConfigError, UsageError
-from hdpt.vecto import Imported, _sanitize, assemble
+from hdpt.vecto import Imported, _sanitize, assemble, load_template
 
 MAX_BYTES = 2 * 1024 * 1024
+MIN_EFFICIENCY = 0.01  # of an engine's efficiency curve above zero power
+MAX_TEXT = 200  # characters of a FASTSim name carried into texts
 DEFAULTS_NOTE = "not in FASTSim, from the template vehicle"
 
 
 def _err(path: Path, msg: str) -> UsageError:
     return UsageError(f"{path}: {msg}")
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict:
+    out: dict = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
 
 
 class _Doc:
@@ -55,13 +64,13 @@ class _Doc:
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
             try:
-                self.data = json.loads(raw.decode("utf-8"))
+                self.data = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_duplicates)
             except UnicodeDecodeError:
                 raise _err(path, "not UTF-8 text (a FASTSim vehicle is YAML or JSON)") from None
             except json.JSONDecodeError as exc:
                 raise ConfigError(str(path), [("", exc.lineno, f"not valid JSON: {exc.msg}")]) from None
             except (ValueError, RecursionError) as exc:
-                raise _err(path, f"not valid JSON ({type(exc).__name__})") from None
+                raise _err(path, f"not valid JSON ({str(exc)[:80] if isinstance(exc, ValueError) else 'nested too deeply'})") from None
         else:
             loaded = load_yaml(path)  # size limit, alias bombs, duplicate keys, line numbers
             self.data, self.line_of = loaded.data, loaded.line_of
@@ -79,36 +88,50 @@ class _Doc:
             cur = cur[k]
         return cur
 
-    def num(self, keys: str, *, lo: float, hi: float) -> float:
+    def num(self, keys: str, *, lo: float, hi: float, strict: bool = False, whole: bool = False) -> float:
+        """The number at ``keys`` within lo … hi (``strict``: both ends excluded, as hdpt's own bounds are)."""
         v = self.get(keys)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        try:
+            f = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+        except OverflowError:
+            f = math.inf
+        if not math.isfinite(f):
             raise self.error(keys, f"expected a number, got {str(v)[:40]!r}")
-        if not lo <= v <= hi:
-            raise self.error(keys, f"{v:g} is outside {lo:g} … {hi:g}")
-        return float(v)
+        if (f <= lo or f >= hi) if strict else (f < lo or f > hi):
+            raise self.error(keys, f"{f:g} is outside {lo:g} … {hi:g}" + (" (ends excluded)" if strict else ""))
+        if whole and f != int(f):
+            raise self.error(keys, f"{f:g}: expected a whole number")
+        return f
 
 
 def _curve(doc: _Doc, keys: str) -> tuple[np.ndarray, np.ndarray]:
     """FASTSim's 1-D interpolator (``data.grid[0]``, ``data.values``) as two arrays, checked."""
     body = doc.get(keys)
     try:
-        grid = np.asarray(body["data"]["grid"][0], float)
-        vals = np.asarray(body["data"]["values"], float)
-    except (KeyError, IndexError, TypeError, ValueError):
-        raise doc.error(keys, "expected FASTSim's interpolator (data.grid, data.values) of numbers") from None
-    if grid.ndim != 1 or grid.shape != vals.shape or len(grid) < 2:
+        rows, values = body["data"]["grid"], body["data"]["values"]
+        if not isinstance(rows, list) or len(rows) != 1 or not isinstance(rows[0], list) or not isinstance(values, list):
+            raise TypeError
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in rows[0] + values):
+            raise TypeError
+        grid = np.asarray(rows[0], float)
+        vals = np.asarray(values, float)
+    except (KeyError, IndexError, TypeError, ValueError, OverflowError):
+        raise doc.error(keys, "expected FASTSim's 1-D interpolator: data.grid (one list) and data.values, of numbers") from None
+    if grid.shape != vals.shape or len(grid) < 2:
         raise doc.error(keys, "grid and values must be two equally long lists (2 points at least)")
     if not (np.all(np.isfinite(grid)) and np.all(np.isfinite(vals))) or np.any(np.diff(grid) <= 0):
         raise doc.error(keys, "the grid must be finite and increasing, the values finite")
-    if grid[0] < 0 or grid[-1] < 1.0 - 1e-9 or np.any(vals < 0) or np.any(vals > 1) or vals.max() <= 0:
+    if grid[0] != 0.0 or abs(grid[-1] - 1.0) > 1e-9 or np.any(vals < 0) or np.any(vals > 1):
         raise doc.error(keys, "expected efficiencies in [0, 1] over power fractions from 0 to 1")
+    if np.any(vals[1:] < MIN_EFFICIENCY):
+        raise doc.error(keys, f"an efficiency below {MIN_EFFICIENCY:g} above zero power: not an engine (FASTSim's curves are 0 only at zero power)")
     return grid, vals
 
 
 def _engine(doc: _Doc, tmpl: dict, lhv_mj_per_kg: float, notes: list[str]) -> tuple[dict, float]:
     fc = "pt_type.Conv.fc"
     path = doc.path
-    p_max = doc.num(f"{fc}.pwr_out_max_watts", lo=1e3, hi=5e6)
+    p_max = doc.num(f"{fc}.pwr_out_max_watts", lo=1e3, hi=5e6, strict=True)
     p_idle = doc.num(f"{fc}.pwr_idle_fuel_watts", lo=0.0, hi=1e6)
     frac, eff = _curve(doc, f"{fc}.eff_interp_from_pwr_out")
     eng = copy.deepcopy(tmpl["engine"])
@@ -146,11 +169,11 @@ def _engine(doc: _Doc, tmpl: dict, lhv_mj_per_kg: float, notes: list[str]) -> tu
             },
         }
     )
-    aux = doc.data.get("pwr_aux_base_watts")
-    if isinstance(aux, (int, float)) and not isinstance(aux, bool) and math.isfinite(aux) and 0 <= aux <= 1e5:
-        eng["accessory_load"] = {"source": f"FASTSim {path.name} pwr_aux_base_watts, constant over speed", "power_kw": [float(aux) / 1000.0]}
+    if "pwr_aux_base_watts" in doc.data:
+        aux = doc.num("pwr_aux_base_watts", lo=0.0, hi=1e5)
+        eng["accessory_load"] = {"source": f"FASTSim {path.name} pwr_aux_base_watts, constant over speed", "power_kw": [aux / 1000.0]}
     else:
-        notes.append(f"accessory load: {DEFAULTS_NOTE}")
+        notes.append(f"accessory load: {DEFAULTS_NOTE} (the file has no pwr_aux_base_watts)")
     if "torque_time_constant" in eng:
         eng["torque_time_constant"]["source"] = f"The template's torque lag, unscaled ({DEFAULTS_NOTE})"
     notes.append(
@@ -170,7 +193,7 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     """Read a FASTSim 3 vehicle (YAML, or JSON from ``Vehicle.to_json``) into hdpt's vehicle and schedule dicts."""
     p = Path(path)
     if not p.is_file():
-        raise UsageError(f"{p}: no such file")
+        raise UsageError(f"{p}: " + ("not a regular file" if p.exists() else "no such file"))
     if p.suffix.lower() not in (".yaml", ".yml", ".json"):
         raise UsageError(f"{p}: expected a FASTSim 3 vehicle file (.yaml or .json)")
     doc = _Doc(p)
@@ -180,9 +203,7 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
         what = ", ".join(str(k) for k in kinds) if kinds else repr(str(pt)[:40])
         raise doc.error("pt_type", f"{what}: hdpt simulates a conventional powertrain (pt_type: Conv); hybrids and EVs are not imported")
     notes: list[str] = []
-    tpath = resolve_file(template, "vehicle")
-    template_model = load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
-    tmpl: dict = yaml.safe_load(tpath.read_text())
+    tpath, tmpl, template_model = load_template(template)
     engine, scale = _engine(doc, tmpl, template_model.engine.fuel_lhv_mj_per_kg, notes)
     ignored = [k for k in ("cabin", "hvac") if doc.data.get(k) not in (None, "None")]
     fc_body = (doc.data.get("pt_type") or {}).get("Conv", {}).get("fc", {})
@@ -191,26 +212,34 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     if ignored:
         notes.append(f"not imported: FASTSim's {', '.join(ignored)} (thermal models, cabin and HVAC: hdpt has none)")
     ch = "chassis"
-    radius = doc.num(f"{ch}.wheel_radius_meters", lo=0.1, hi=2.0)
-    n_wheels = doc.num(f"{ch}.num_wheels", lo=2, hi=64)
+    radius = doc.num(f"{ch}.wheel_radius_meters", lo=0.2, hi=1.0, strict=True)
+    n_wheels = doc.num(f"{ch}.num_wheels", lo=2, hi=64, whole=True)
+    drag_area = doc.num(f"{ch}.drag_coef", lo=0.0, hi=3.0, strict=True) * doc.num(f"{ch}.frontal_area_square_meters", lo=0.1, hi=30.0)
+    if drag_area >= 20.0:
+        raise doc.error(f"{ch}.drag_coef", f"drag coefficient × frontal area = {drag_area:g} m²: hdpt takes below 20 m²")
+    wheel_inertia = doc.num(f"{ch}.wheel_inertia_kilogram_square_meters", lo=0.0, hi=500.0) * n_wheels
+    if wheel_inertia >= 1000.0:
+        raise doc.error(f"{ch}.wheel_inertia_kilogram_square_meters", f"× num_wheels = {wheel_inertia:g} kg·m²: hdpt takes below 1000")
     body = copy.deepcopy(tmpl["body"])
     body.update(
         {
             "source": f"FASTSim {p.name}: mass_kilograms, drag_coef × frontal area, wheel_rr_coef, wheel radius and inertia; brake: {DEFAULTS_NOTE}",
-            "mass_kg": doc.num("mass_kilograms", lo=100.0, hi=1e5),
-            "rolling_resistance_coefficient": doc.num(f"{ch}.wheel_rr_coef", lo=0.0, hi=0.05),
-            "drag_area_m2": doc.num(f"{ch}.drag_coef", lo=0.0, hi=3.0) * doc.num(f"{ch}.frontal_area_square_meters", lo=0.1, hi=30.0),
+            "mass_kg": doc.num("mass_kilograms", lo=500.0, hi=1e5, strict=True),
+            "rolling_resistance_coefficient": doc.num(f"{ch}.wheel_rr_coef", lo=0.0, hi=0.05, strict=True),
+            "drag_area_m2": drag_area,
             "wheel_radius_m": radius,
-            "wheel_inertia_kgm2": doc.num(f"{ch}.wheel_inertia_kilogram_square_meters", lo=0.0, hi=500.0) * n_wheels,
+            "wheel_inertia_kgm2": wheel_inertia,
         }
     )
     trans_eff = doc.get("pt_type.Conv.transmission.eff_interp")
     if isinstance(trans_eff, dict):
         _, vals = _curve(doc, "pt_type.Conv.transmission.eff_interp")
         eta = float(np.mean(vals))
+        if eta <= 0.5:
+            raise doc.error("pt_type.Conv.transmission.eff_interp", f"mean efficiency {eta:g}: hdpt's gears take above 0.5")
         notes.append(f"transmission efficiency: FASTSim's curve taken at its mean {eta:.4f}")
     elif isinstance(trans_eff, (int, float)) and not isinstance(trans_eff, bool):
-        eta = doc.num("pt_type.Conv.transmission.eff_interp", lo=0.5, hi=1.0)
+        eta = doc.num("pt_type.Conv.transmission.eff_interp", lo=0.5, hi=1.0 + 1e-12, strict=True)
     else:
         raise doc.error("pt_type.Conv.transmission.eff_interp", "expected an efficiency")
     gearbox = copy.deepcopy(tmpl["gearbox"])
@@ -239,13 +268,14 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
         f"{eta:g} and the final drive's 1 (FASTSim has one driveline efficiency); final drive side ratio × {r_scale:.4f} with the wheel radius"
     )
     notes.append(f"brake capability, driver, throttle table (α) and idle governor: {DEFAULTS_NOTE}")
-    vname = _sanitize(name or str(doc.data.get("name") or p.stem))
+    own = doc.data.get("name")
+    vname = _sanitize(name or (own if isinstance(own, str) and own else p.stem), "fastsim_vehicle")
     return assemble(
         p,
         tpath,
         tmpl,
         vname,
-        f"Imported from the FASTSim vehicle {p.name} ({doc.data.get('name', '')}) by hdpt import fastsim",
+        f"Imported from the FASTSim vehicle {p.name} ({own[:MAX_TEXT] if isinstance(own, str) else ''}) by hdpt import fastsim",
         f"FASTSim 3 data from {p.name} (FASTSim: © Alliance for Energy Innovation, LLC (NREL), Apache-2.0). "
         f"Template for what FASTSim does not describe: {tpath.name}. ",
         notes,

@@ -39,7 +39,7 @@ import yaml
 from hdpt.config import Vehicle, load_vehicle, resolve_file
 from hdpt.config.base import SCHEMA_VERSION
 from hdpt.config.yaml_io import read_limited
-from hdpt.errors import ConfigError, UsageError
+from hdpt.errors import ConfigError, OutputError, UsageError
 
 MAX_JSON_BYTES = 2 * 1024 * 1024
 # each shift swaps one clutch; gears 1..6 of an Allison-type 6-speed (two rotating clutches C1, C2 and
@@ -126,9 +126,41 @@ def _num(body: dict, key: str, owner: Path, *, lo: float = -math.inf, hi: float 
     return x
 
 
-def _sanitize(name: str) -> str:
-    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.")
-    return (s or "vecto")[:64]
+def _sanitize(name: str, fallback: str = "vecto_vehicle") -> str:
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.-")
+    return (s or fallback)[:64]
+
+
+def _clean(obj: Any) -> Any:
+    """The imported dicts with every text valid UTF-8 (a file name's undecodable bytes arrive as lone
+    surrogates, which YAML writes but no YAML reader takes back)."""
+    if isinstance(obj, str):
+        return obj.encode("utf-8", "replace").decode("utf-8")
+    if isinstance(obj, dict):
+        return {_clean(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def has_csv_tables(doc: Any) -> bool:
+    """Does a vehicle document keep any of its tables in a CSV file (``csv:``)?"""
+    if isinstance(doc, dict):
+        return "csv" in doc or any(has_csv_tables(v) for v in doc.values())
+    if isinstance(doc, list):
+        return any(has_csv_tables(v) for v in doc)
+    return False
+
+
+def load_template(template: str) -> tuple[Path, dict, Vehicle]:
+    """The template vehicle: its file, its YAML as written and its validated model. Refused if a table
+    of it lies in a CSV file (the imported vehicle is written elsewhere and could not find it)."""
+    tpath = resolve_file(template, "vehicle")
+    model = load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used
+    tmpl: dict = yaml.safe_load(tpath.read_text())
+    if has_csv_tables(tmpl):
+        raise UsageError(f"{tpath}: a template whose tables lie in CSV files (csv:) cannot be copied into an import; write them inline")
+    return tpath, tmpl, model
 
 
 def _engine(veng: Path, notes: list[str], template: dict) -> dict:
@@ -434,9 +466,7 @@ def import_vecto(path: str | Path, *, template: str = "hd16t", name: str | None 
     if not p.is_file():
         raise UsageError(f"{p}: no such file")
     notes: list[str] = []
-    tpath = resolve_file(template, "vehicle")
-    load_vehicle(tpath)  # a valid vehicle (and a file safe to parse) before its text is used as the template
-    tmpl: dict = yaml.safe_load(tpath.read_text())
+    tpath, tmpl, _ = load_template(template)
     if p.suffix.lower() == ".vecto":
         job = _json(p)
         vveh = _file(p.parent, job.get("VehicleFile"), "vehicle (.vveh)", p)
@@ -494,7 +524,7 @@ def assemble(source: Path, tpath: Path, tmpl: dict, vname: str, description: str
         Vehicle.model_validate(veh, context={"base_dir": tpath.parent})
     except ValueError as exc:
         raise UsageError(f"{source}: the imported vehicle is not valid for hdpt: {str(exc)[:1500]}") from None
-    return Imported(veh, sched, vname, notes)
+    return Imported(_clean(veh), _clean(sched), vname, _clean(notes))
 
 
 def write_imported(imp: Imported, out_dir: str | Path) -> list[Path]:
@@ -508,16 +538,28 @@ def write_imported(imp: Imported, out_dir: str | Path) -> list[Path]:
         atomic.check_writable(out / d)
     for pth in paths:
         atomic.check_target(pth)
-    atomic.write_text(
-        paths[0],
-        "# yaml-language-server: $schema=../schemas/vehicle.schema.json\n" + yaml.safe_dump(imp.vehicle, sort_keys=False, allow_unicode=True, width=120),
-    )
-    atomic.write_text(
-        paths[1],
-        "# yaml-language-server: $schema=../schemas/schedule.schema.json\n" + yaml.safe_dump(imp.schedule, sort_keys=False, allow_unicode=True, width=120),
-    )
+    texts = [
+        (
+            paths[0],
+            "# yaml-language-server: $schema=../schemas/vehicle.schema.json\n" + yaml.safe_dump(imp.vehicle, sort_keys=False, allow_unicode=True, width=120),
+        ),
+        (
+            paths[1],
+            "# yaml-language-server: $schema=../schemas/schedule.schema.json\n" + yaml.safe_dump(imp.schedule, sort_keys=False, allow_unicode=True, width=120),
+        ),
+    ]
     for kind in ("vehicle", "schedule"):
         target = out / "schemas" / f"{kind}.schema.json"
         if not target.exists():
-            atomic.write_text(target, (shipped_dir("schema") / f"{kind}.schema.json").read_text())
+            texts.append((target, (shipped_dir("schema") / f"{kind}.schema.json").read_text()))
+    written: list[Path] = []
+    try:  # all of them or none: a full disk half-way must not leave a vehicle without its schedule
+        for target, text in texts:
+            atomic.write_text(target, text)
+            written.append(target)
+    except (OSError, OutputError) as exc:
+        for w in written:
+            w.unlink(missing_ok=True)
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise OutputError(f"cannot write {target}: {why}; nothing of the import was kept") from None
     return paths

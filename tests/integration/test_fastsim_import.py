@@ -91,8 +91,15 @@ def _mutate(doc: dict, keys: str, value) -> None:
         ("pt_type.Conv.fc.eff_interp_from_pwr_out.data.values", [0.1] * 11 + [1.5], "efficiencies in [0, 1]"),
         ("pt_type.Conv.fc.eff_interp_from_pwr_out.data.grid", [[0.0, 0.5, 0.4] + [1.0] * 9], "increasing"),
         ("pt_type.Conv.transmission.eff_interp", "x", "expected an efficiency"),
+        ("mass_kilograms", 10**400, "mass_kilograms: expected a number"),
+        ("pwr_aux_base_watts", -700.0, "pwr_aux_base_watts: -700 is outside"),
+        ("chassis.wheel_rr_coef", 0.0, "chassis.wheel_rr_coef: 0 is outside 0 … 0.05 (ends excluded)"),
+        ("pt_type.Conv.fc.eff_interp_from_pwr_out.data.values", [0.0] + [1e-6] * 11, "an efficiency below 0.01"),
+        ("pt_type.Conv.fc.eff_interp_from_pwr_out.data.grid", [[0.0, 1.0], [0.0, 1.0]], "one list"),
+        ("chassis.num_wheels", 2.5, "expected a whole number"),
     ],
-    ids=["bev", "missing-key", "string", "bool", "negative", "nan", "efficiency", "grid", "transmission"],
+    ids=["bev", "missing-key", "string", "bool", "negative", "nan", "efficiency", "grid", "transmission"]
+    + ["huge-int", "aux", "rr-zero", "tiny-efficiency", "grid-2d", "wheels"],
 )
 def test_bad_fastsim_input_is_exit_2_with_the_key_and_nothing_written(tmp_path, keys, value, message):
     doc = yaml.safe_load(VEH.read_text())
@@ -132,3 +139,41 @@ def test_any_shipped_vehicle_serves_as_the_template():
     assert imp.vehicle["body"]["mass_kg"] == 2398.14286
     assert "citybus.yaml" in imp.vehicle["provenance"] and "heating value" in " ".join(imp.notes)
     assert "for 2026_Chrysler_Pacifica_Select:" in imp.schedule["description"]
+
+
+def test_imports_of_odd_files_are_whole_and_readable(tmp_path, monkeypatch):
+    """A file name that is not UTF-8 still gives a vehicle hdpt reads back; a template with CSV tables
+    is refused; a write that fails half-way keeps nothing (the attack's findings)."""
+    odd = tmp_path / "pac\udcff.yaml"  # the byte 0xff of a file name, as Python sees it
+    odd.write_bytes(VEH.read_bytes())
+    out = tmp_path / "o"
+    r = CliRunner().invoke(main, ["import", "fastsim", str(odd), "--out", str(out), "--name", "pac"])
+    assert r.exit_code == 0, r.output
+    load_vehicle(out / "vehicles" / "pac.yaml")
+    tpl = tmp_path / "tpl"
+    (tpl / "vehicles").mkdir(parents=True)
+    body = yaml.safe_load((ROOT / "vehicles" / "hd16t.yaml").read_text())
+    (tpl / "vehicles" / "tc.csv").write_text(
+        "speed_rpm,time_constant_s\n"
+        + "\n".join(f"{n},{t}" for n, t in zip(body["engine"]["torque_time_constant"]["speed_rpm"], body["engine"]["torque_time_constant"]["time_constant_s"]))
+        + "\n"
+    )
+    body["engine"]["torque_time_constant"] = {"csv": "tc.csv"}
+    (tpl / "vehicles" / "t.yaml").write_text(yaml.safe_dump(body))
+    load_vehicle(tpl / "vehicles" / "t.yaml")  # a valid vehicle
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(tmp_path / "o2"), "--template", str(tpl / "vehicles" / "t.yaml")])
+    assert r.exit_code == 2 and "CSV files" in r.output, r.output
+    from hdpt.io import atomic
+
+    real, calls = atomic.write_text, []
+
+    def fail_second(path, text):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        real(path, text)
+
+    monkeypatch.setattr(atomic, "write_text", fail_second)
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(tmp_path / "o3")])
+    assert r.exit_code == 2 and "No space left on device" in r.output and "nothing of the import was kept" in r.output, r.output
+    assert not any((tmp_path / "o3").rglob("*.yaml"))
