@@ -52,6 +52,26 @@ def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: 
     return RunInputs(veh, load_cycle(cpath), load_schedule(spath), vpath, cpath, spath)
 
 
+def input_warnings(inputs: RunInputs) -> list[str]:
+    """What about these inputs will surprise a user though the run is valid: a gear sequence made for
+    another cycle, and its commands that come at or after the cycle's end (never reached)."""
+    sched, cyc = inputs.schedule, inputs.cycle
+    seq = sched.gear_sequence if sched.kind == "gear_sequence" else None
+    if seq is None:
+        return []
+    out = []
+    made_for = (sched.derivation or {}).get("cycle")
+    if made_for and made_for != cyc.name:
+        out.append(f"schedule {sched.name} is a gear sequence for cycle {made_for}, driven here on {cyc.name}")
+    late = [t for t in seq.time_s if t >= cyc.time_s[-1]]
+    if late:
+        out.append(
+            f"{len(late)} of the {len(seq.time_s)} gear commands of schedule {sched.name} come at or after the end of "
+            f"cycle {cyc.name} ({cyc.time_s[-1]:g} s; the first at {late[0]:g} s): never reached"
+        )
+    return out
+
+
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

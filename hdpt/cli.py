@@ -152,17 +152,8 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
 
         raise UsageError("--dt-long-ms is adaptive stepping's long step: give --stepping adaptive with it")
     inputs = api.load_inputs(vehicle, cycle, schedule)
-    made_for = (inputs.schedule.derivation or {}).get("cycle") if inputs.schedule.kind == "gear_sequence" else None
-    if made_for and made_for != inputs.cycle.name:
-        click.echo(f"warning: schedule {inputs.schedule.name} is a gear sequence for cycle {made_for}, driven here on {inputs.cycle.name}", err=True)
-    seq = inputs.schedule.gear_sequence if inputs.schedule.kind == "gear_sequence" else None
-    late = [t for t in seq.time_s if t >= inputs.cycle.time_s[-1]] if seq is not None else []
-    if seq is not None and late:
-        click.echo(
-            f"warning: {len(late)} of the {len(seq.time_s)} gear commands of schedule {inputs.schedule.name} come at or after the end of "
-            f"cycle {inputs.cycle.name} ({inputs.cycle.time_s[-1]:g} s; the first at {late[0]:g} s): never reached",
-            err=True,
-        )
+    for text in api.input_warnings(inputs):
+        click.echo(f"warning: {text}", err=True)
     bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
     try:
         out = api.run(

@@ -31,7 +31,7 @@ import numpy as np
 
 from hdpt.config.yaml_io import load_yaml, read_limited
 from hdpt.errors import ConfigError, UsageError
-from hdpt.vecto import Imported, _sanitize, assemble, load_template
+from hdpt.vecto import Imported, assemble, load_template, safe_name
 
 MAX_BYTES = 2 * 1024 * 1024
 MIN_EFFICIENCY = 0.01  # of an engine's efficiency curve above zero power
@@ -269,7 +269,7 @@ def import_fastsim(path: str | Path, *, template: str = "hd16t", name: str | Non
     )
     notes.append(f"brake capability, driver, throttle table (α) and idle governor: {DEFAULTS_NOTE}")
     own = doc.data.get("name")
-    vname = _sanitize(name or (own if isinstance(own, str) and own else p.stem), "fastsim_vehicle")
+    vname = safe_name(name or (own if isinstance(own, str) and own else p.stem), "fastsim_vehicle")
     return assemble(
         p,
         tpath,

@@ -126,7 +126,8 @@ def _num(body: dict, key: str, owner: Path, *, lo: float = -math.inf, hi: float 
     return x
 
 
-def _sanitize(name: str, fallback: str = "vecto_vehicle") -> str:
+def safe_name(name: str, fallback: str = "vecto_vehicle") -> str:
+    """A vehicle name fit for a file name: letters, digits, ``_ . -``, at most 64 characters."""
     s = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.-")
     return (s or fallback)[:64]
 
@@ -480,7 +481,7 @@ def import_vecto(path: str | Path, *, template: str = "hd16t", name: str | None 
     t_max = max(engine["full_load"]["torque_nm"])
     gearbox, conv, final = _gearbox(vgbx, notes, tmpl, t_max)
     body = _body(vveh, notes, tmpl)
-    vname = _sanitize(name or p.stem)
+    vname = safe_name(name or p.stem)
     return assemble(
         p,
         tpath,

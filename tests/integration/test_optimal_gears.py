@@ -144,3 +144,19 @@ def test_one_alpha_only_where_one_is_used(tmp_path):
     assert r.exit_code == 2 and "one α per configuration" in r.output, r.output
     r = CliRunner().invoke(main, ["compare-schedules", "hd16t", "--cycles", "udds", "--candidate", "alpha=65,schedule=dp,name=", "--out", str(tmp_path / "c")])
     assert r.exit_code == 2 and "name= is empty" in r.output, r.output
+
+
+def test_input_warnings_name_a_sequence_for_another_cycle_and_its_unreached_commands(udds300):
+    from dataclasses import replace
+
+    from hdpt.api import input_warnings, load_inputs
+
+    base = load_inputs("hd16t")
+    assert input_warnings(replace(base, cycle=udds300)) == []  # not a gear sequence
+    commands = {"time_s": [0, 10, 300, 900], "gear": [1, 2, 3, 2]}
+    seq = Schedule(schema_version=1, name="seq", kind="gear_sequence", gear_sequence=commands, derivation={"cycle": "ftp75"})
+    text = input_warnings(replace(base, cycle=udds300, schedule=seq))
+    assert text == [
+        "schedule seq is a gear sequence for cycle ftp75, driven here on udds300",
+        "2 of the 4 gear commands of schedule seq come at or after the end of cycle udds300 (300 s; the first at 300 s): never reached",
+    ]
