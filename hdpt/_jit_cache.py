@@ -17,10 +17,12 @@ Set NUMBA_CACHE_DIR yourself to use numba's own choice instead.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pickle
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -153,11 +155,34 @@ def from_damaged_cache(exc: BaseException) -> bool:
     return False
 
 
+_BLAS_PROBE = "scipy.linalg.cython_blas"
+
+
+@contextlib.contextmanager
+def _without_blas_probe():
+    """numba's first compile or cache load sets up its CPU target, and the numpy support it loads
+    then probes for a BLAS by importing scipy.linalg: half a second of a warm ``hdpt run`` here,
+    for routines (np.dot, np.linalg) no hdpt kernel calls. While the probe's module is marked
+    missing in ``sys.modules`` the probe finds no BLAS at once; numba then computes a vector np.dot
+    with a loop, and anything that needs BLAS asks again when it is compiled, after this block.
+    Nothing is marked once numba's numpy support or scipy.linalg is loaded."""
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules or _BLAS_PROBE in sys.modules:
+        yield
+        return
+    sys.modules[_BLAS_PROBE] = None  # type: ignore[assignment]  # an import of a None entry fails at once
+    try:
+        yield
+    finally:
+        if sys.modules.get(_BLAS_PROBE, 0) is None:
+            del sys.modules[_BLAS_PROBE]
+
+
 def call_rebuilding(fn, *args):
     """``fn(*args)`` for a cached numba function; if its cache files are damaged, delete the cache
     and call again, so numba compiles afresh instead of failing on every later run."""
     try:
-        return fn(*args)
+        with _without_blas_probe():
+            return fn(*args)
     except CACHE_ERRORS as exc:
         folder = active_folder()
         if folder is None or not from_damaged_cache(exc):

@@ -262,7 +262,7 @@ def _simulate(compiled: Compiled, files: RunFiles, sink, progress, out_dir) -> S
             progress(done_s, total_s)
 
     try:
-        return simulate(compiled, sink=sink, progress=track)
+        return simulate(compiled, sink=sink, progress=track, sink_thread=sink is not None)
     except KeyboardInterrupt:
         raise Interrupted(
             f"interrupted after {reached[0]:.0f} of {compiled.n_steps * compiled.params.dt_s:.0f} s simulated; nothing was written under a final name"

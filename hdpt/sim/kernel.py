@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from hdpt._jit import compiled, inlined
+from hdpt._jit import compiled, inlined, released
 from hdpt.model.driver import FOOT_BRAKE, pedals
 from hdpt.model.engine import accessory_torque, curves, fuel_rate, torque_step
 from hdpt.model.engine_control import torque_command
@@ -981,7 +981,7 @@ def write_log_rows(log, row, x, s, acc, w, width, to_log, m, every, t, dt, t_aux
     return row, to_log - m
 
 
-@compiled
+@released  # the GIL is free while it runs: a log writer thread works beside it (sim.run.simulate)
 def run_segment(P, x, s, acc, k0, k1, log, ev, w):
     """Advance fine steps k0 ≤ k < k1 (fewer, longer steps under adaptive stepping).
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -96,12 +97,17 @@ LogSink = Callable[[np.ndarray, np.ndarray], None]  # (log rows, events since th
 Progress = Callable[[float, float], None]
 
 
-def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None) -> SimResult:
+def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | None = None, sink_thread: bool = False) -> SimResult:
     """Run the whole cycle in segments.
 
     After each segment ``sink(rows, events)`` receives its log rows and the kernel events
     (time, code, a, b) raised in it, so a writer can stream both; without a sink the rows are kept
     in memory (``SimResult.log``). On a fault the rows up to the fault are delivered first.
+
+    With ``sink_thread`` the sink runs on a thread of its own, one segment behind the kernel (which
+    releases the GIL): a log's encoding and compression overlap the simulation on a second core.
+    The sink sees the same calls in the same order; an exception it raises is raised here, at the
+    latest before ``simulate`` returns or raises, and no sink call is left running after that.
     """
     check_step(c)
     P = c.params
@@ -112,11 +118,14 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
     w = np.zeros(ncols)  # the step record: one log row, written by the kernel's phases
     kept: list[np.ndarray] = []
     ev_done = 0
+    behind = _SinkThread(sink) if sink is not None and sink_thread else None
 
     def deliver(rows: np.ndarray) -> None:
         nonlocal ev_done
         n = int(s[S.n_events])
-        if sink is not None:
+        if behind is not None:
+            behind.submit(rows, ev[ev_done:n].copy())
+        elif sink is not None:
             sink(rows, ev[ev_done:n])
         else:
             kept.append(rows)
@@ -124,25 +133,59 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
 
     total = c.n_steps * P.dt_s
     seg = -(-SEGMENT_STEPS // P.coarse_steps) * P.coarse_steps  # segment ends on the long-step grid
-    for k0 in range(0, c.n_steps, seg):
-        k1 = min(k0 + seg, c.n_steps)
-        log = np.empty((n_log_rows(k0, k1, P.log_every), ncols))
-        status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
-        if status != K.OK:
-            k = int(s[S.fault_step])
-            deliver(log[: n_log_rows(k0, k + 1, P.log_every)])
-            raise fault(c, status, k, x, s)
-        deliver(log)
-        if progress is not None:
-            progress(k1 * P.dt_s, total)
-    if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
-        K.emit_shift_quality(ev, x, s, P.t0_s + c.n_steps * P.dt_s)  # the run ended inside a shift's window
-        deliver(np.empty((0, ncols)))
+    try:
+        for k0 in range(0, c.n_steps, seg):
+            k1 = min(k0 + seg, c.n_steps)
+            log = np.empty((n_log_rows(k0, k1, P.log_every), ncols))
+            status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
+            if status != K.OK:
+                k = int(s[S.fault_step])
+                deliver(log[: n_log_rows(k0, k + 1, P.log_every)])
+                if behind is not None:
+                    behind.drain()
+                raise fault(c, status, k, x, s)
+            deliver(log)
+            if progress is not None:
+                progress(k1 * P.dt_s, total)
+        if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
+            K.emit_shift_quality(ev, x, s, P.t0_s + c.n_steps * P.dt_s)  # the run ended inside a shift's window
+            deliver(np.empty((0, ncols)))
+        if behind is not None:
+            behind.drain()
+    finally:
+        if behind is not None:
+            behind.close()
     n_ev = int(s[S.n_events])
     res = SimResult(c, x0, x, s, acc, ev[:n_ev].copy(), int(s[S.events_dropped]), c.n_steps * P.dt_s)
     if sink is None:
         res.log = np.concatenate(kept) if kept else np.empty((0, ncols))
     return res
+
+
+class _SinkThread:
+    """A sink called on a thread of its own, at most one segment behind the caller (so at most two
+    segments' rows are held), in the order of ``submit``."""
+
+    def __init__(self, sink: LogSink):
+        self.sink = sink
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hdpt-log-sink")
+        self.pending: Future[None] | None = None
+
+    def submit(self, rows: np.ndarray, events: np.ndarray) -> None:
+        self.drain()  # the previous segment's call has ended (and raised here if it failed)
+        self.pending = self.pool.submit(self.sink, rows, events)
+
+    def drain(self) -> None:
+        pending, self.pending = self.pending, None
+        if pending is not None:
+            pending.result()
+
+    def close(self) -> None:
+        """Wait for a call still running (an interrupt or fault of the caller: its error is the one
+        raised, the sink's is dropped) and end the thread."""
+        if self.pending is not None:
+            wait([self.pending])
+        self.pool.shutdown(wait=True)
 
 
 def state_dict(x: np.ndarray, s: np.ndarray) -> dict[str, float]:

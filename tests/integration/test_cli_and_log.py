@@ -324,3 +324,48 @@ def test_fuel_map_excursion_is_reported_and_strict_makes_it_an_error(tmp_path):
     r = CliRunner().invoke(main, ["run", str(HD16T), "--strict", "--out", str(tmp_path / "b")])
     assert r.exit_code == 3 and "fuel_map_outside" in r.stderr and "spd_engine_rpm=" in r.stderr
     assert [p.name for p in (tmp_path / "b").iterdir()] == ["hd16t-ftp75-baseline_engine_speed.fault.mcap"]
+
+
+def test_the_log_sink_on_its_own_thread_sees_what_the_inline_sink_sees_and_raises_its_errors():
+    """simulate(sink_thread=True) calls the sink with the same rows and events, in order; a sink
+    failure reaches the caller, and no sink call runs after simulate has returned or raised."""
+    from hdpt.api import load_inputs
+    from hdpt.compile import compile_run
+    from hdpt.sim.run import simulate
+
+    inp = load_inputs(HD16T, cycle=SHORT)
+    c = compile_run(inp.vehicle, inp.cycle, inp.schedule, dt_s=1e-3, log_rate_hz=50.0)
+    seen: dict[bool, list] = {True: [], False: []}
+    for threaded in (False, True):
+        simulate(c, sink=lambda rows, ev, th=threaded: seen[th].append((rows.copy(), ev.copy())), sink_thread=threaded)
+    assert len(seen[True]) == len(seen[False]) > 1
+    for (r1, e1), (r0, e0) in zip(seen[True], seen[False]):
+        assert np.array_equal(r1, r0) and np.array_equal(e1, e0)
+
+    calls = []
+
+    def failing(rows, ev):
+        calls.append(time.monotonic())
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError, match="No space"):
+        simulate(c, sink=failing, sink_thread=True)
+    n = len(calls)
+    time.sleep(0.2)
+    assert n == len(calls) == 2  # the failure stopped the run at the next segment; nothing ran on
+
+
+def test_a_run_imports_no_scipy_linalg(tmp_path):
+    """numba's BLAS probe (scipy.linalg, half a second) is kept off the run path (hdpt._jit_cache);
+    numba's own version check imports scipy's top package (0.03 s), which is left alone."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from hdpt import api; "
+        f"api.run(api.load_inputs({str(HD16T)!r}, cycle={str(SHORT)!r}), out_dir={str(tmp_path)!r}); "
+        "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "[]"  # nor the probe's "missing" mark left behind
