@@ -12,16 +12,19 @@ from __future__ import annotations
 
 import json
 import struct
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from hdpt._jit import compiled
+from hdpt._jit import released
 
 _POW10 = np.array([10.0**k for k in range(-30, 31)])
+_READ_AHEAD = 4  # chunks read and decoded ahead of the one being collected
 
 
-@compiled
+@released
 def scan_chunk(buf, wanted, values, n_values, msg_chan, msg_time, msg_first, msg_byte, n_msgs):
     """Message records of one decompressed chunk: for each on a ``wanted`` channel, its channel, log time,
     index of its first value and byte offset of its JSON text, and its JSON numbers appended to ``values``. Returns (n_values, n_msgs),
@@ -143,10 +146,41 @@ def _flat_keys(doc: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def _read_record(fh, start: int, length: int) -> bytes:
+    fh.seek(start)
+    return fh.read(length)
+
+
+def _scan_record(rec: bytes, wanted: np.ndarray):
+    """One Chunk record decompressed and scanned: (raw bytes, values, channels, times, first value, JSON
+    offset per message), or None for a compression this reader does not know or arrays too small."""
+    import zstandard
+
+    body = memoryview(rec)[9:]
+    (usize,) = struct.unpack_from("<Q", body, 16)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    comp = bytes(body[32 : 32 + clen]).decode()
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data = body[40 + clen : 40 + clen + rlen]
+    if comp == "zstd":  # a decompressor per call: one may not be shared by threads
+        raw = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=usize)
+    elif comp == "":
+        raw = bytes(data)
+    else:
+        return None
+    buf = np.frombuffer(raw, np.uint8)
+    cap_msgs = max(1, len(raw) // 23)
+    values = np.empty(max(1, len(raw) // 2))
+    mc, mt, mf, mb = (np.empty(cap_msgs, np.int64) for _ in range(4))
+    nv, nm = scan_chunk(buf, wanted, values, 0, mc, mt, mf, mb, 0)
+    if nv < 0:
+        return None
+    return raw, values[:nv].copy(), mc[:nm], mt[:nm], mf[:nm], mb[:nm]
+
+
 def read_numbers(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, np.ndarray]], dict] | None:
     """{topic: {field: values}} (nested fields dotted) and the JSON attachments, or None where the fast
     path does not apply (no summary, or messages of a topic that differ in layout)."""
-    import zstandard
     from mcap.reader import make_reader
 
     with Path(path).open("rb") as fh:
@@ -162,40 +196,35 @@ def read_numbers(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[st
         n_msgs_total = sum(stats.channel_message_counts.get(c, 0) for c in ids) if stats else 0
         vals_parts, chan_parts, time_parts, first_parts = [], [], [], []
         offset = 0
-        dctx = zstandard.ZstdDecompressor()
         samples: dict[int, dict] = {}
-        for ci in summary.chunk_indexes:
-            fh.seek(ci.chunk_start_offset)
-            rec = fh.read(ci.chunk_length)
-            body = memoryview(rec)[9:]
-            (usize,) = struct.unpack_from("<Q", body, 16)
-            (clen,) = struct.unpack_from("<I", body, 28)
-            comp = bytes(body[32 : 32 + clen]).decode()
-            (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
-            data = body[40 + clen : 40 + clen + rlen]
-            raw = dctx.decompress(bytes(data), max_output_size=usize) if comp == "zstd" else bytes(data) if comp == "" else None
-            if raw is None:
-                return None
-            buf = np.frombuffer(raw, np.uint8)
-            cap_msgs = max(1, len(raw) // 23)
-            cap_vals = max(1, len(raw) // 2)
-            values = np.empty(cap_vals)
-            mc, mt, mf, mb = (np.empty(cap_msgs, np.int64) for _ in range(4))
-            nv, nm = scan_chunk(buf, wanted, values, 0, mc, mt, mf, mb, 0)
-            if nv < 0:
-                return None
-            for k in range(nm):  # the first message of each channel gives the field names
-                cid = int(mc[k])
-                if cid not in samples:
-                    end = mb[k + 1] - 31 if k + 1 < nm else len(raw)
-                    samples[cid] = _first_json(raw, int(mb[k]), int(end))
-                if len(samples) == len(ids):
-                    break
-            vals_parts.append(values[:nv])
-            chan_parts.append(mc[:nm])
-            time_parts.append(mt[:nm])
-            first_parts.append(mf[:nm] + offset)
-            offset += nv
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="hdpt-log-decode") as pool:
+            # decompression and the scan run without the GIL: two chunks at a time on two cores, a few
+            # chunks read ahead (not the whole file)
+            ahead: deque[Future] = deque()
+            for i, ci in enumerate(summary.chunk_indexes):
+                ahead.append(pool.submit(_scan_record, _read_record(fh, ci.chunk_start_offset, ci.chunk_length), wanted))
+                if len(ahead) < _READ_AHEAD and i + 1 < len(summary.chunk_indexes):
+                    continue
+                while ahead and (len(ahead) >= _READ_AHEAD or i + 1 == len(summary.chunk_indexes)):
+                    scanned = ahead.popleft().result()
+                    if scanned is None:
+                        for f in ahead:
+                            f.cancel()
+                        return None
+                    raw, values, mc, mt, mf, mb = scanned
+                    nm = len(mc)
+                    for k in range(nm if len(samples) < len(ids) else 0):  # the first message of each channel gives the field names
+                        cid = int(mc[k])
+                        if cid not in samples:
+                            end = mb[k + 1] - 31 if k + 1 < nm else len(raw)
+                            samples[cid] = _first_json(raw, int(mb[k]), int(end))
+                        if len(samples) == len(ids):
+                            break
+                    vals_parts.append(values)
+                    chan_parts.append(mc)
+                    time_parts.append(mt)
+                    first_parts.append(mf + offset)
+                    offset += len(values)
         attachments = {a.name: json.loads(a.data) for a in reader.iter_attachments() if a.media_type == "application/json"}
     values = np.concatenate(vals_parts) if vals_parts else np.empty(0)
     chans = np.concatenate(chan_parts) if chan_parts else np.empty(0, np.int64)

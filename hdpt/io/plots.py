@@ -24,16 +24,27 @@ from hdpt.units import mps_to_kmh, mps_to_mph, per_h_to_per_s, per_s_to_per_h, r
 
 
 def _save(fig, path: Path, tight: bool = True) -> Path:
-    """The figure as a PNG, atomically. ``tight=False`` for figures laid out as "constrained" (one drawing pass
-    instead of two: a 50 Hz log's figures are drawn in half the time)."""
+    """The figure as a PNG, atomically. ``tight=False`` for figures laid out already (``_margins`` or
+    "constrained"): one drawing pass instead of two. zlib level 1: PNGs a little larger, written 3× faster."""
     tmp = atomic.temp_path(path)
     try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight" if tight else None, format="png")
+        fig.savefig(tmp, dpi=110, bbox_inches="tight" if tight else None, format="png", pil_kwargs={"compress_level": 1})
         atomic.commit(tmp, path)
     finally:
         plt.close(fig)
         atomic.discard(tmp)
     return path
+
+
+def _margins(fig, title: str, *, rows: int = 1, left_in: float = 0.85, right_in: float = 0.25, bottom_in: float = 0.55, gap_in: float = 0.2) -> None:
+    """Fixed margins in inches: room for 10 pt tick labels, an axis label and the lines of a 12 pt
+    ``title``. The log figures' layout without the "constrained" engine, which measures every text
+    before drawing (1.8 s of the 4 s ``hdpt plot`` spent drawing a 50 Hz log's four figures here)."""
+    w, h = fig.get_size_inches()
+    lines = title.count("\n") + 1
+    top_in = 0.25 + 0.2 * lines
+    axes_in = (h - top_in - bottom_in - (rows - 1) * gap_in) / rows
+    fig.subplots_adjust(left=left_in / w, right=1 - right_in / w, bottom=bottom_in / h, top=1 - top_in / h, hspace=gap_in / axes_in)
 
 
 def fuel_rate_by_gear(curves, accel_index: int, accels, title: str, path: Path, alpha_deg: float | None = None) -> Path:
@@ -183,25 +194,26 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
         tag = "\n".join(textwrap.wrap(tag, 90)) + "\n"
     written = []
     # Figure 15: target and simulated speed
-    fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
+    fig, ax = plt.subplots(figsize=(10, 3.8))
     ax.plot(*_envelope(d["t_s"], conv(d["spd_target_mps"])), label="target", lw=1)
     ax.plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), label="simulated", lw=1)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"speed ({unit})")
-    ax.set_title(f"{tag}: target and simulated speed")
+    _margins(fig, ax.set_title(f"{tag}: target and simulated speed").get_text())
     ax.grid(alpha=0.3)
     ax.legend()
     written.append(_save(fig, out_dir / f"{stem}.speed.png", tight=False))
     # Figure 16: fuel rate over time
-    fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
+    fig, ax = plt.subplots(figsize=(10, 3.8))
     ax.plot(*_envelope(f["t_s"], per_s_to_per_h(f["fuel_rate_kgps"])), lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fuel rate (kg/h)")
-    ax.set_title(f"{tag}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total")
+    _margins(fig, ax.set_title(f"{tag}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total").get_text())
     ax.grid(alpha=0.3)
     written.append(_save(fig, out_dir / f"{stem}.fuel_rate.png", tight=False))
     # Figure 2: operating points over BSFC, filled contours with a colour bar
-    fig, ax = plt.subplots(figsize=(8, 5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(8, 5))
+    _margins(fig, f"{tag}: operating points over BSFC", right_in=0.2)  # before the colour bar, which takes its room from the axes
     eng = att.get("vehicle.json", {}).get("engine")
     rpm = radps_to_rpm(e["spd_engine_radps"])
     trq = np.asarray(e["trq_engine_nm"], float)
@@ -228,7 +240,10 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
         ax.plot(fl_n, fl_t, "k-", lw=1.2, label="full load")
         ax.set_ylim(min(-300.0, float(np.min(trq)) * 1.1), float(np.max(fl_t)) * 1.08)
     # one dot per occupied 5 rpm × 5 N·m cell: the same picture as every row, at a fraction of the drawing
-    cells = np.unique(np.column_stack([np.round(rpm / 5.0), np.round(trq / 5.0)]), axis=0) * 5.0
+    ix, iy = np.round(rpm / 5.0).astype(np.int64), np.round(trq / 5.0).astype(np.int64)
+    lo_y = int(iy.min()) if len(iy) else 0
+    key = np.unique(ix * (1 << 32) + (iy - lo_y))  # one integer per cell: a 1-D unique, far faster than rows
+    cells = np.column_stack([key >> 32, (key & 0xFFFFFFFF) + lo_y]) * 5.0
     ax.plot(cells[:, 0], cells[:, 1], ".", ms=1.5, color="crimson", alpha=0.5, label="operating points")
     ax.set_xlabel("engine speed (rpm)")
     ax.set_ylabel("engine torque (N·m)")
@@ -237,7 +252,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ax.legend(fontsize=8, loc="upper right")
     written.append(_save(fig, out_dir / f"{stem}.operating_points.png", tight=False))
     # gear and clutch slip timeline
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True, layout="constrained")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     gt, gg = np.asarray(g["t_s"]), np.asarray(g["gear"])
     change = np.flatnonzero(np.diff(gg) != 0) + 1  # a step plot needs only the rows where the gear changes
     keep = np.unique(np.concatenate([[0], change, [len(gg) - 1]]))
@@ -253,7 +268,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     a2.set_ylabel("clutch slip (rpm)")
     a2.set_xlabel("time (s)")
     a2.grid(alpha=0.3)
-    a1.set_title(f"{tag}: gear and on-coming clutch slip")
+    _margins(fig, a1.set_title(f"{tag}: gear and on-coming clutch slip").get_text(), rows=2)
     written.append(_save(fig, out_dir / f"{stem}.gear_slip.png", tight=False))
     return written
 
