@@ -4,8 +4,9 @@ Measures, on this machine:
 * the first run's JIT compile cost (a fresh, empty cache folder), then
 * the median of N warm runs of the whole command (process start, load, simulate, write log and
   summary) and the peak resident memory of those processes, and
-* in one process, the time of the simulation with no log against the same run writing the
-  50 Hz MCAP log, so the cost of writing the log is visible on its own.
+* the median of N warm runs with ``--no-log``, so the cost of writing the 50 Hz MCAP log is
+  visible on its own, and
+* the median of N ``hdpt plot`` runs on the 50 Hz log written (its four figures).
 
     python bench/bench_run.py [--repeat 5]
 """
@@ -54,6 +55,7 @@ def main() -> None:
             no_log_runs = [timed_cli([*cmd, "--no-log"], env) for _ in range(a.repeat)]
             stem = "hd16t-ftp75-baseline_engine_speed" + ("" if mode == "fixed" else f"-{mode}")
             mcap_mb = (Path(out) / f"{stem}.mcap").stat().st_size / 1e6
+            plot_runs = [timed_cli(["plot", str(Path(out) / f"{stem}.mcap"), "--out", str(Path(tmp) / "plots")], env) for _ in range(a.repeat)]
             print(
                 json.dumps(
                     {
@@ -69,6 +71,8 @@ def main() -> None:
                         "peak_rss_mb_warm": round(max(m for _, m in warm_runs), 1),
                         "peak_rss_mb_first_run": round(cold_mb, 1),
                         "mcap_mb": round(mcap_mb, 2),
+                        "plot_median_s": round(med(w for w, _ in plot_runs), 3),  # hdpt plot of that 50 Hz log: four figures
+                        "plot_min_s": round(min(w for w, _ in plot_runs), 3),
                     }
                 ),
                 flush=True,
