@@ -553,14 +553,9 @@ def write_imported(imp: Imported, out_dir: str | Path) -> list[Path]:
         target = out / "schemas" / f"{kind}.schema.json"
         if not target.exists():
             texts.append((target, (shipped_dir("schema") / f"{kind}.schema.json").read_text()))
-    written: list[Path] = []
-    try:  # all of them or none: a full disk half-way must not leave a vehicle without its schedule
-        for target, text in texts:
-            atomic.write_text(target, text)
-            written.append(target)
+    try:  # all of them or none: a full disk half-way must not leave a vehicle without its schedule, nor a file replaced
+        atomic.write_texts(texts)
     except (OSError, OutputError) as exc:
-        for w in written:
-            w.unlink(missing_ok=True)
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise OutputError(f"cannot write {target}: {why}; nothing of the import was kept") from None
+        raise OutputError(f"cannot write the import's files in {out}: {why}; nothing of the import was kept, no file was changed") from None
     return paths

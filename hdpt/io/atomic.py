@@ -8,7 +8,7 @@ import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from hdpt.errors import OutputError
@@ -98,6 +98,36 @@ def write_text(path: Path, text: str) -> None:
         commit(tmp, path)
     finally:
         discard(tmp)
+
+
+def write_texts(items: Sequence[tuple[Path, str]]) -> None:
+    """Several files, all or none. Each text goes to a temporary file beside its target first; only when
+    all are written are they put in place, and if putting one in place fails, the targets put already
+    get back what they held (or are removed if they were new). A full disk half-way changes nothing."""
+    tmps: list[Path] = []
+    try:
+        for path, text in items:
+            check_target(path)
+            tmps.append(temp_path(path))
+            tmps[-1].write_text(text)
+        before = [(path, path.read_bytes() if path.is_file() else None) for path, _ in items]
+        done = 0
+        try:
+            for (path, _), tmp in zip(items, tmps):
+                commit(tmp, path)
+                done += 1
+        except BaseException:
+            for path, old in before[:done]:
+                try:
+                    if old is None:
+                        path.unlink()
+                    else:
+                        path.write_bytes(old)
+                except OSError:
+                    pass
+            raise
+    finally:
+        discard(*tmps)
 
 
 def write_json(path: Path, obj: dict) -> None:

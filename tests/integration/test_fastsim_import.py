@@ -163,17 +163,41 @@ def test_imports_of_odd_files_are_whole_and_readable(tmp_path, monkeypatch):
     load_vehicle(tpl / "vehicles" / "t.yaml")  # a valid vehicle
     r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(tmp_path / "o2"), "--template", str(tpl / "vehicles" / "t.yaml")])
     assert r.exit_code == 2 and "CSV files" in r.output, r.output
+    from pathlib import Path as P
+
     from hdpt.io import atomic
 
-    real, calls = atomic.write_text, []
+    # a full disk at the second file: nothing written, and a vehicle file the import would replace is kept
+    o3 = tmp_path / "o3"
+    (o3 / "vehicles").mkdir(parents=True)
+    mine = o3 / "vehicles" / "2026_chrysler_pacifica_select.yaml"
+    mine.write_text("my own vehicle\n")
+    real_write, calls = P.write_text, []
 
-    def fail_second(path, text):
-        calls.append(path)
-        if len(calls) == 2:
-            raise OSError(28, "No space left on device")
-        real(path, text)
+    def fail_second(self, text, *a, **k):
+        if ".partial-" in self.name:
+            calls.append(self)
+            if len(calls) == 2:
+                raise OSError(28, "No space left on device")
+        return real_write(self, text, *a, **k)
 
-    monkeypatch.setattr(atomic, "write_text", fail_second)
-    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(tmp_path / "o3")])
+    monkeypatch.setattr(P, "write_text", fail_second)
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select"])
     assert r.exit_code == 2 and "No space left on device" in r.output and "nothing of the import was kept" in r.output, r.output
-    assert not any((tmp_path / "o3").rglob("*.yaml"))
+    assert mine.read_text() == "my own vehicle\n" and [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]
+    monkeypatch.undo()
+
+    # putting the second file in place fails: the first, put already, gets back what it held
+    real_commit, done = atomic.commit, []
+
+    def fail_second_commit(tmp, final):
+        done.append(final)
+        if len(done) == 2:
+            raise OSError(5, "Input/output error")
+        real_commit(tmp, final)
+
+    monkeypatch.setattr(atomic, "commit", fail_second_commit)
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select"])
+    assert r.exit_code == 2 and "Input/output error" in r.output, r.output
+    assert done[0] == mine and mine.read_text() == "my own vehicle\n"
+    assert [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]
