@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -97,6 +98,9 @@ class Main(click.Group):
         except OSError as exc:  # standard output or error unwritable (a full disk, a closed pipe)
             if exc.errno is None:
                 raise
+            if exc.errno == errno.EPIPE:  # the reader stopped early (`hdpt diff A B | head`): quiet, as Unix tools are
+                sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (nothing more can reach the broken stream at exit)
+                ctx.exit(128 + signal.SIGPIPE)
             try:
                 click.echo(f"error: cannot write the output: {exc.strerror or exc}", err=True)
             except OSError:

@@ -506,6 +506,20 @@ def test_an_unwritable_standard_output_is_a_clean_error(tmp_path):
     assert p.returncode == 2 and b"Traceback" not in p.stderr and b"cannot write the output" in p.stderr, p.stderr.decode()
 
 
+def test_a_reader_that_stops_early_ends_the_command_quietly(tmp_path):
+    """`hdpt schema vehicle | head -1`: no message, no traceback, the exit code of a SIGPIPE (141)."""
+    import fcntl
+
+    r, w = os.pipe()
+    fcntl.fcntl(r, getattr(fcntl, "F_SETPIPE_SZ", 1031), 4096)  # smaller than the schema: the write meets the closed end
+    os.close(r)  # the reader is gone
+    try:
+        p = subprocess.run([sys.executable, "-m", "hdpt", "schema", "vehicle"], cwd=ROOT, stdout=w, stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 141 and p.stderr == b"", p.stderr.decode()
+
+
 def test_an_unusable_cache_folder_falls_back_to_a_keyed_temporary_one(tmp_path, monkeypatch):
     """Never numba's own place beside the sources: it is not keyed on the inlined modules."""
     from hdpt import _jit_cache
