@@ -20,7 +20,8 @@ import numpy as np
 from hdpt import __version__, stop
 from hdpt.compile import DT_LONG_S, compile_run
 from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
-from hdpt.errors import Interrupted, OutputError, SimulationFault, UsageError
+from hdpt.config.yaml_io import with_lines
+from hdpt.errors import ConfigError, Interrupted, OutputError, SimulationFault, UsageError
 from hdpt.io.mcap_log import INFO, WARNING, flatten
 from hdpt.io.run_files import RunFiles
 from hdpt.sim import kernel as K
@@ -50,6 +51,17 @@ def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: 
     cpath = resolve_file(cycle if cycle is not None else veh.default_cycle, "cycle", vpath)
     spath = resolve_file(schedule if schedule is not None else veh.default_schedule, "schedule", vpath)
     return RunInputs(veh, load_cycle(cpath), load_schedule(spath), vpath, cpath, spath)
+
+
+def compile_inputs(inputs: RunInputs, **options) -> Compiled:
+    """``compile_run`` of these inputs (``options``: its keywords). Its checks of one file against another
+    (a schedule's gears against the vehicle's gearbox) name the key path; the line is looked up here."""
+    try:
+        return compile_run(
+            inputs.vehicle, inputs.cycle, inputs.schedule, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path), **options
+        )
+    except ConfigError as exc:
+        raise with_lines(exc) from None
 
 
 def input_warnings(inputs: RunInputs) -> list[str]:
@@ -189,15 +201,11 @@ def run(
     if stepping == "adaptive":
         check_long_step(dt_s, dt_long_s)
     t0 = time.perf_counter()
-    compiled = compile_run(
-        veh,
-        inputs.cycle,
-        inputs.schedule,
+    compiled = compile_inputs(
+        inputs,
         dt_s=dt_s,
         log_rate_hz=log_rate_hz if write_log or timeseries else 0.0,
         alpha_deg=alpha,
-        schedule_file=str(inputs.schedule_path),
-        vehicle_file=str(inputs.vehicle_path),
         strict=strict,
         adaptive=stepping == "adaptive",
         dt_long_s=dt_long_s,

@@ -28,8 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from hdpt.api import RunInputs, check_step_and_log_rate, load_inputs
-from hdpt.compile import compile_run
+from hdpt.api import RunInputs, check_step_and_log_rate, compile_inputs, load_inputs
 from hdpt.errors import UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.control import controller_step
@@ -115,16 +114,7 @@ assert len(fields(Measurement)) == len(M) and all(f.name.startswith(m.name) for 
 def compile_for(inputs: RunInputs, alpha_deg: float | None, dt_s: float = 1e-3, log_rate_hz: float = 50.0) -> tuple[Compiled, float]:
     """The fused kernel's parameters of these inputs (α: the vehicle file's unless given), and α."""
     alpha = float(alpha_deg if alpha_deg is not None else inputs.vehicle.engine_controller.alpha_deg)
-    c = compile_run(
-        inputs.vehicle,
-        inputs.cycle,
-        inputs.schedule,
-        dt_s=dt_s,
-        log_rate_hz=log_rate_hz,
-        alpha_deg=alpha,
-        schedule_file=str(inputs.schedule_path),
-        vehicle_file=str(inputs.vehicle_path),
-    )
+    c = compile_inputs(inputs, dt_s=dt_s, log_rate_hz=log_rate_hz, alpha_deg=alpha)
     return c, alpha
 
 

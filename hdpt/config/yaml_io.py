@@ -145,3 +145,23 @@ def load_yaml(path: str | Path) -> LoadedYaml:
             hint = f" — this looks like a CSV table: wrap it in a cycle file (schema_version: 1, name: …, csv: {path.name}) next to it, see cycles/*.yaml"
         raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level" + hint)])
     return LoadedYaml(path, data, lines)
+
+
+def with_lines(err: ConfigError) -> ConfigError:
+    """``err`` with the line of each of its key paths filled in from its YAML file: for the checks made
+    after loading, against another file (a schedule's gears against the vehicle's gearbox). The error as
+    it is when the file cannot be read again or has no such key."""
+    if all(line is not None or not path for path, line, _ in err.problems):
+        return err
+    try:
+        doc = load_yaml(err.file)
+    except (ConfigError, OSError, ValueError):
+        return err
+    problems = []
+    for path, line, msg in err.problems:
+        if line is None and path:
+            loc = tuple(int(p) if p.isdigit() else p for p in path.split("."))
+            found = doc.line_of(loc)
+            line = found if found != doc.lines.get(()) or not loc else None
+        problems.append((path, line, msg))
+    return ConfigError(err.file, problems)

@@ -548,3 +548,21 @@ def test_sigterm_stops_a_parallel_study_promptly_even_behind_a_long_run(tmp_path
     assert p.returncode == 130 and b"Traceback" not in err, err.decode()[-2000:]
     assert time.monotonic() - t0 < 10.0  # a worker's run stops at its next kernel segment
     assert not (tmp_path / "o" / "compare.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        ("kind: gear_sequence\ngear_sequence:\n  time_s: [0, 10, 20]\n  gear: [1, 2, 9]\n", ":7: gear_sequence.gear.2: gear 9 does not exist"),
+        ("kind: fixed\nfixed:\n  gear: 7\n", ":6: fixed.gear: gear 7 does not exist"),
+        ("kind: engine_speed\nengine_speed:\n  upshift_rpm: [1500, 1600]\n  downshift_rpm: [1000, 1100]\n", ":6: engine_speed.upshift_rpm: needs 3 values"),
+    ],
+)
+def test_a_schedule_that_does_not_fit_the_vehicle_names_its_line(tmp_path, body, where):
+    """Checks of the schedule against the vehicle's gearbox (made when the run is compiled) point at the line."""
+    sched = tmp_path / "s.yaml"
+    sched.write_text("schema_version: 1\nname: s\n" + "\n" + body)
+    r = invoke("run", HD16T, "--schedule", sched, "--cycle", "nycc", "--no-log", "--out", tmp_path / "o")
+    _clean(r)
+    assert f"{sched}{where}" in r.stderr and "vehicle hd16t" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()
