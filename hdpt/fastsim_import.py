@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hdpt.config.yaml_io import load_yaml, read_limited
+from hdpt.config.yaml_io import json_key_lines, load_yaml, read_limited
 from hdpt.errors import ConfigError, UsageError
 from hdpt.vecto import Imported, assemble, load_template, safe_name
 
@@ -64,7 +64,9 @@ class _Doc:
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
             try:
-                self.data = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_duplicates)
+                text = raw.decode("utf-8")
+                self.data = json.loads(text, object_pairs_hook=_no_duplicates)
+                self.line_of = json_key_lines(text)
             except UnicodeDecodeError:
                 raise _err(path, "not UTF-8 text (a FASTSim vehicle is YAML or JSON)") from None
             except json.JSONDecodeError as exc:

@@ -31,14 +31,14 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
 
 from hdpt.config import Vehicle, load_vehicle, resolve_file
 from hdpt.config.base import SCHEMA_VERSION
-from hdpt.config.yaml_io import read_limited
+from hdpt.config.yaml_io import json_key_lines, read_limited
 from hdpt.errors import ConfigError, OutputError, UsageError
 
 MAX_JSON_BYTES = 2 * 1024 * 1024
@@ -56,8 +56,15 @@ class Imported:
     notes: list[str] = field(default_factory=list)
 
 
-def _err(path: Path, msg: str) -> UsageError:
-    return UsageError(f"{path}: {msg}")
+_LINES: dict[Path, Callable[[tuple], int | None]] = {}  # the line of each key of the VECTO JSON files read
+
+
+def _err(path: Path, msg: str, key: str | None = None) -> UsageError | ConfigError:
+    """An error of a VECTO file; with ``key`` (a path under ``Body``, dotted) also its line."""
+    if key is None or path not in _LINES:
+        return UsageError(f"{path}: {msg}")
+    loc = ("Body", *(int(k) if k.isdigit() else k for k in key.split(".")))
+    return ConfigError(str(path), [(".".join(str(k) for k in loc), _LINES[path](loc), msg)])
 
 
 def _json(path: Path) -> dict:
@@ -66,9 +73,11 @@ def _json(path: Path) -> dict:
     except (ConfigError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
     try:
-        doc = json.loads(raw.decode("utf-8-sig"))
+        text = raw.decode("utf-8-sig")
+        doc = json.loads(text)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise _err(path, f"not a VECTO JSON file ({type(exc).__name__}: {str(exc)[:80]})") from None
+    _LINES[path] = json_key_lines(text)
     if not isinstance(doc, dict) or not isinstance(doc.get("Body"), dict):
         raise _err(path, "not a VECTO component file: no 'Body' object")
     return doc["Body"]
@@ -115,14 +124,15 @@ def _file(base: Path, ref: Any, what: str, owner: Path) -> Path:
     return full
 
 
-def _num(body: dict, key: str, owner: Path, *, lo: float = -math.inf, hi: float = math.inf) -> float:
+def _num(body: dict, key: str, owner: Path, *, lo: float = -math.inf, hi: float = math.inf, at: str | None = None) -> float:
+    """``body[key]`` as a number within lo … hi; ``at``: the key's path under Body, if not ``key``."""
     v: Any = body.get(key)
     try:
         x = float(v)  # VECTO writes some numbers as strings ("Displacement": "7700")
     except (TypeError, ValueError):
-        raise _err(owner, f"{key} is missing or not a number") from None
+        raise _err(owner, f"{key} is missing or not a number", at or key) from None
     if not (math.isfinite(x) and lo <= x <= hi):
-        raise _err(owner, f"{key} = {v!r} is outside {lo:g} … {hi:g}")
+        raise _err(owner, f"{key} = {v!r} is outside {lo:g} … {hi:g}", at or key)
     return x
 
 
@@ -309,13 +319,13 @@ def _gearbox(vgbx: Path, notes: list[str], template: dict, t_max: float) -> tupl
             "(import an AT job, or add a converter to the vehicle file by hand)",
         )
     axle = gears[0]
-    axle_ratio = _num(axle, "Ratio", vgbx, lo=1.0, hi=20.0)
+    axle_ratio = _num(axle, "Ratio", vgbx, lo=1.0, hi=20.0, at="Gears.0.Ratio")
     axle_eta = _efficiency(axle, base, vgbx, t_max * 3.0, notes, "axle")
     ratios, etas = [], []
     for k, g in enumerate(gears[1:], start=1):
         if not isinstance(g, dict):
-            raise _err(vgbx, f"Gears[{k}] is not an object")
-        r = _num(g, "Ratio", vgbx, lo=0.3, hi=20.0)
+            raise _err(vgbx, f"Gears[{k}] is not an object", f"Gears.{k}")
+        r = _num(g, "Ratio", vgbx, lo=0.3, hi=20.0, at=f"Gears.{k}.Ratio")
         ratios.append(r)
         etas.append(_efficiency(g, base, vgbx, t_max, notes, f"gear {k}"))
     if len(ratios) > len(CLUTCH_PATTERN):
@@ -406,7 +416,7 @@ def _body(vveh: Path, notes: list[str], template: dict) -> dict:
     elif _finite(b.get("Cd")) and _finite(b.get("CrossSecArea")):
         cda = float(b["Cd"]) * float(b["CrossSecArea"])
     else:
-        raise _err(vveh, "needs CdA (or Cd and CrossSecArea)")
+        raise _err(vveh, "needs CdA (or Cd and CrossSecArea)", "CdA" if "CdA" in b else None)
     axles = (b.get("AxleConfig") or {}).get("Axles")
     if not isinstance(axles, list) or not axles:
         raise _err(vveh, "AxleConfig.Axles is missing")

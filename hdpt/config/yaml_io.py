@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import yaml
 
@@ -165,3 +165,24 @@ def with_lines(err: ConfigError) -> ConfigError:
             line = found if found != doc.lines.get(()) or not loc else None
         problems.append((path, line, msg))
     return ConfigError(err.file, problems)
+
+
+def json_key_lines(text: str) -> Callable[[tuple], int | None]:
+    """``line_of`` for a JSON document that ``json`` has parsed: JSON is YAML's flow style, so YAML's
+    composer gives each key's line. Composed only when an error first asks; a document YAML cannot
+    compose (a tab where YAML wants spaces) gives no lines."""
+    found: list[LoadedYaml] = []
+
+    def line_of(loc: tuple) -> int | None:
+        if not found:
+            lines: dict[tuple, int] = {}
+            try:
+                node = yaml.compose(text, Loader=_SAFE_LOADER)
+                if node is not None:
+                    _record_lines(node, lines)
+            except (yaml.YAMLError, YamlLimit, ValueError, RecursionError):
+                lines = {}
+            found.append(LoadedYaml(Path(), None, lines))
+        return found[0].line_of(loc)
+
+    return line_of

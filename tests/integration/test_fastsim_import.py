@@ -113,6 +113,21 @@ def test_bad_fastsim_input_is_exit_2_with_the_key_and_nothing_written(tmp_path, 
     assert not out.exists() or not any(out.rglob("*.yaml"))
 
 
+def test_a_bad_value_in_a_json_vehicle_names_its_line(tmp_path):
+    """FASTSim's JSON (Vehicle.to_json) gets file, line and key path, as YAML does."""
+    doc = yaml.safe_load(VEH.read_text())
+    doc["chassis"]["drag_coef"] = "big"
+    text = json.dumps(doc, indent=2)
+    line = next(i for i, ln in enumerate(text.splitlines(), start=1) if '"drag_coef"' in ln)
+    bad = tmp_path / "bad.json"
+    bad.write_text(text)
+    r = CliRunner().invoke(main, ["import", "fastsim", str(bad), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and f"{bad}:{line}: chassis.drag_coef: expected a number" in r.output, r.output
+    bad.write_text(json.dumps(doc))  # all on one line
+    r = CliRunner().invoke(main, ["import", "fastsim", str(bad), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and f"{bad}:1: chassis.drag_coef" in r.output, r.output
+
+
 @pytest.mark.parametrize(
     ("name", "text", "message"),
     [

@@ -95,6 +95,17 @@ def test_bad_vecto_input_is_exit_2_with_the_file_and_nothing_written(tmp_path, c
     assert not out.exists() or not any(out.rglob("*.yaml"))
 
 
+def test_a_bad_number_in_a_vecto_file_names_its_line(tmp_path):
+    d = tmp_path / "job"
+    shutil.copytree(DATA, d)
+    veh = d / "RigidTruck_6x2.vveh"
+    _edit(veh, lambda b: b.update(CurbWeight="heavy"))
+    veh.write_text(json.dumps(json.loads(veh.read_text()), indent=2))  # one key a line, as VECTO writes them
+    line = next(i for i, ln in enumerate(veh.read_text().splitlines(), start=1) if '"CurbWeight"' in ln)
+    r = CliRunner().invoke(main, ["import", "vecto", str(d / JOB.name), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and f"{veh}:{line}: Body.CurbWeight: CurbWeight is missing or not a number" in r.output, r.output
+
+
 def _edit(path: Path, fn) -> None:
     doc = json.loads(path.read_text())
     fn(doc["Body"])
