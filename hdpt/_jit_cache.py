@@ -24,6 +24,7 @@ import pickle
 import shutil
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
@@ -177,9 +178,16 @@ def _without_blas_probe():
             del sys.modules[_BLAS_PROBE]
 
 
+_REBUILD_LOCK = threading.Lock()
+_REBUILDS = [0]  # how many times this process has cleared a damaged cache
+
+
 def call_rebuilding(fn, *args):
     """``fn(*args)`` for a cached numba function; if its cache files are damaged, delete the cache
-    and call again, so numba compiles afresh instead of failing on every later run."""
+    and call again, so numba compiles afresh instead of failing on every later run. Threads that
+    meet the damage at once (the log's two encoders) clear it once: the first deletes the folder,
+    the others wait for it and call again on the fresh cache."""
+    seen = _REBUILDS[0]
     try:
         with _without_blas_probe():
             return fn(*args)
@@ -187,6 +195,9 @@ def call_rebuilding(fn, *args):
         folder = active_folder()
         if folder is None or not from_damaged_cache(exc):
             raise
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir(parents=True, exist_ok=True)
-        return fn(*args)
+        with _REBUILD_LOCK:
+            if _REBUILDS[0] == seen:
+                shutil.rmtree(folder, ignore_errors=True)
+                folder.mkdir(parents=True, exist_ok=True)
+                _REBUILDS[0] += 1
+            return fn(*args)

@@ -310,3 +310,36 @@ def test_log_times_are_written_to_the_microsecond(t, text):
     buf = np.zeros(64, np.uint8)
     n = put_time(buf, 0, t)
     assert bytes(buf[:n]) == text
+
+
+def test_threads_that_meet_a_damaged_cache_at_once_clear_it_once(tmp_path, monkeypatch):
+    """Two threads (the log's encoders) find the cache damaged together: one folder deletion, both retry."""
+    import threading
+
+    from hdpt import _jit_cache
+
+    folder = tmp_path / "numba-x"
+    folder.mkdir()
+    (folder / "damaged.nbi").write_bytes(b"junk")
+    monkeypatch.setattr(_jit_cache, "active_folder", lambda: folder)
+    monkeypatch.setattr(_jit_cache, "from_damaged_cache", lambda exc: True)
+    removed = []
+    real_rmtree = _jit_cache.shutil.rmtree
+    monkeypatch.setattr(_jit_cache.shutil, "rmtree", lambda p, **k: (removed.append(p), real_rmtree(p, **k)))
+    both_failed = threading.Barrier(2)
+    calls: list[str] = []
+
+    def fn(name):
+        calls.append(name)
+        if calls.count(name) == 1:  # each thread's first call meets the damage, and they meet it together
+            both_failed.wait(timeout=10)
+            raise EOFError("a truncated index")
+        return name
+
+    out: dict[str, str] = {}
+    threads = [threading.Thread(target=lambda n=n: out.__setitem__(n, _jit_cache.call_rebuilding(fn, n))) for n in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=20)
+    assert out == {"a": "a", "b": "b"} and removed == [folder] and folder.is_dir() and not any(folder.iterdir())
