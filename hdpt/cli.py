@@ -969,6 +969,7 @@ def import_options(what: str, default_name: str):
     def wrap(f):
         f = click.option("--template", default="hd16t", show_default=True, help=f"Vehicle (stem or file) that supplies what {what} does not describe.")(f)
         f = click.option("--name", help=f"Vehicle name (default: {default_name}).")(f)
+        f = click.option("--force", is_flag=True, help="Replace a vehicle or schedule file of the same name (refused without it).")(f)
         return click.option(
             "--out", "out_dir", default=".", show_default=True, help="Project folder: writes vehicles/<name>.yaml and schedules/<name>_engine_speed.yaml."
         )(f)
@@ -976,10 +977,10 @@ def import_options(what: str, default_name: str):
     return wrap
 
 
-def _report_import(imp, source: str, what: str, out_dir) -> None:
+def _report_import(imp, source: str, what: str, out_dir, force: bool) -> None:
     from hdpt.vecto import write_imported
 
-    paths = write_imported(imp, out_dir)
+    paths = write_imported(imp, out_dir, replace=force)
     source = str(source).encode("utf-8", "replace").decode("utf-8")  # a file name's undecodable bytes
     click.echo(f"{imp.name}: from {what} {source}; not in {what}, or changed on the way (also in the file's provenance):")
     for n in imp.notes:
@@ -992,24 +993,24 @@ def _report_import(imp, source: str, what: str, out_dir) -> None:
 @import_group.command("vecto")
 @click.argument("job", type=click.Path(dir_okay=False))
 @import_options("VECTO", "the job file's stem")
-def import_vecto_cmd(job, out_dir, name, template):
+def import_vecto_cmd(job, out_dir, name, template, force):
     """A VECTO job (.vecto with its .vveh, .veng, .vgbx and tables) as an hdpt vehicle and schedule."""
     from hdpt.vecto import import_vecto
 
-    _report_import(import_vecto(job, template=template, name=name), job, "VECTO", out_dir)
+    _report_import(import_vecto(job, template=template, name=name), job, "VECTO", out_dir, force)
 
 
 @import_group.command("fastsim")
 @click.argument("vehicle_file", type=click.Path(dir_okay=False))
 @import_options("FASTSim", "the vehicle's name in the file")
-def import_fastsim_cmd(vehicle_file, out_dir, name, template):
+def import_fastsim_cmd(vehicle_file, out_dir, name, template, force):
     """A FASTSim 3 conventional vehicle (.yaml or .json) as an hdpt vehicle and schedule.
 
     FASTSim's chassis, mass, accessories, engine power and efficiency curve and driveline efficiency
     come over; engine speeds, gears, converter, clutches and controller come from the template."""
     from hdpt.fastsim_import import import_fastsim
 
-    _report_import(import_fastsim(vehicle_file, template=template, name=name), vehicle_file, "FASTSim", out_dir)
+    _report_import(import_fastsim(vehicle_file, template=template, name=name), vehicle_file, "FASTSim", out_dir, force)
 
 
 @main.command()

@@ -240,10 +240,13 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
     elif sched.kind == "engine_speed":
         es = sched.engine_speed
         assert es is not None
-        if len(es.upshift_rpm) != ng - 1:
-            raise ConfigError(
-                file, [("engine_speed.upshift_rpm", None, f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(es.upshift_rpm)}")]
-            )
+        short: list[tuple[str, int | None, str]] = [
+            (f"engine_speed.{key}", None, f"needs {ng - 1} values for the {ng} gears of vehicle {v.name}, got {len(vals)}")
+            for key, vals in (("upshift_rpm", es.upshift_rpm), ("downshift_rpm", es.downshift_rpm))
+            if len(vals) != ng - 1
+        ]
+        if short:
+            raise ConfigError(file, short)
         up[:] = np.asarray(es.upshift_rpm) * RPM
         down[:] = np.asarray(es.downshift_rpm) * RPM
         signal_engine = 1 if es.signal == "engine" else 0
@@ -251,9 +254,13 @@ def schedule_params(sched: Schedule, v: Vehicle, file: str = "") -> SchedulePara
         gs = sched.gear_sequence
         assert gs is not None
         too_high = [k for k, g in enumerate(gs.gear) if g > ng]
-        if too_high:
-            k = too_high[0]
-            raise ConfigError(file, [(f"gear_sequence.gear.{k}", None, f"gear {gs.gear[k]} does not exist; vehicle {v.name} has gears 1..{ng}")])
+        if too_high:  # every one, up to ten (a DP replay for another vehicle may have thousands)
+            problems: list[tuple[str, int | None, str]] = [
+                (f"gear_sequence.gear.{k}", None, f"gear {gs.gear[k]} does not exist; vehicle {v.name} has gears 1..{ng}") for k in too_high[:10]
+            ]
+            if len(too_high) > 10:
+                problems.append(("gear_sequence.gear", None, f"and {len(too_high) - 10} more gears above {ng}"))
+            raise ConfigError(file, problems)
         seq_t = np.asarray(gs.time_s, dtype=float)
         seq_g = np.asarray(gs.gear, dtype=np.int64) - 1
     else:
@@ -359,7 +366,7 @@ def compile_run(
     """
     if alpha_deg is not None:
         if not 0 < alpha_deg < 90:
-            raise ConfigError(vehicle_file, [("engine_controller.alpha_deg", None, f"α = {alpha_deg:g}° is outside 0 < α < 90")])
+            raise UsageError(f"α = {alpha_deg:g}° (given for this run, not the vehicle file's) is outside 0 < α < 90")
         ec = vehicle.engine_controller.model_copy(update={"alpha_deg": float(alpha_deg)})
         vehicle = vehicle.model_copy(update={"engine_controller": ec})
     check_brakes(vehicle, cycle, vehicle_file)

@@ -416,7 +416,9 @@ def _body(vveh: Path, notes: list[str], template: dict) -> dict:
     elif _finite(b.get("Cd")) and _finite(b.get("CrossSecArea")):
         cda = float(b["Cd"]) * float(b["CrossSecArea"])
     else:
-        raise _err(vveh, "needs CdA (or Cd and CrossSecArea)", "CdA" if "CdA" in b else None)
+        if b.get("CdA") is not None:
+            raise _err(vveh, f"CdA = {b['CdA']!r} is not a finite number", "CdA")
+        raise _err(vveh, "needs CdA (or Cd and CrossSecArea)")
     axles = (b.get("AxleConfig") or {}).get("Axles")
     if not isinstance(axles, list) or not axles:
         raise _err(vveh, "AxleConfig.Axles is missing")
@@ -538,8 +540,9 @@ def assemble(source: Path, tpath: Path, tmpl: dict, vname: str, description: str
     return Imported(_clean(veh), _clean(sched), vname, _clean(notes))
 
 
-def write_imported(imp: Imported, out_dir: str | Path) -> list[Path]:
-    """``out_dir/vehicles/<name>.yaml`` and ``out_dir/schedules/<name>_engine_speed.yaml`` (with the schemas), atomically."""
+def write_imported(imp: Imported, out_dir: str | Path, *, replace: bool = False) -> list[Path]:
+    """``out_dir/vehicles/<name>.yaml`` and ``out_dir/schedules/<name>_engine_speed.yaml`` (with the schemas), atomically.
+    An existing vehicle or schedule file of that name is replaced only with ``replace`` (``--force``): it may hold edits."""
     from hdpt.config.files import shipped_dir
     from hdpt.io import atomic
 
@@ -549,6 +552,9 @@ def write_imported(imp: Imported, out_dir: str | Path) -> list[Path]:
         atomic.check_writable(out / d)
     for pth in paths:
         atomic.check_target(pth)
+    there = [pth for pth in paths if pth.exists()]
+    if there and not replace:
+        raise OutputError(f"{', '.join(map(str, there))} exists: give --force to replace it, or --name for another name (nothing was written)")
     texts = [
         (
             paths[0],

@@ -159,10 +159,10 @@ def with_lines(err: ConfigError) -> ConfigError:
         return err
     problems = []
     for path, line, msg in err.problems:
-        if line is None and path:
-            loc = tuple(int(p) if p.isdigit() else p for p in path.split("."))
-            found = doc.line_of(loc)
-            line = found if found != doc.lines.get(()) or not loc else None
+        loc = tuple(int(p) if p.isdigit() else p for p in path.split("."))
+        while line is None and loc:  # the deepest prefix of the key path the file has (not the document's first line)
+            line = doc.lines.get(loc)
+            loc = loc[:-1]
         problems.append((path, line, msg))
     return ConfigError(err.file, problems)
 

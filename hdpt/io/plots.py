@@ -190,8 +190,8 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     unit, conv = SPEED_UNITS[units or speed_unit_of(att.get("cycle.json"))]
     alpha = att.get("vehicle.json", {}).get("engine_controller", {}).get("alpha_deg")
     tag = f"{stem}" + (f", α = {alpha:g}°" if isinstance(alpha, int | float) else "")
-    if len(tag) > 60:  # a long run name: its own line above the figure's subject
-        tag = "\n".join(textwrap.wrap(tag, 90)) + "\n"
+    # "<run>: <subject>"; a long run name goes on lines of its own above the subject
+    head = "\n".join(textwrap.wrap(tag, 90)) + "\n" if len(tag) > 60 else f"{tag}: "
     written = []
     # Figure 15: target and simulated speed
     fig, ax = plt.subplots(figsize=(10, 3.8))
@@ -199,7 +199,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ax.plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), label="simulated", lw=1)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"speed ({unit})")
-    _margins(fig, ax.set_title(f"{tag}: target and simulated speed").get_text())
+    _margins(fig, ax.set_title(f"{head}target and simulated speed").get_text())
     ax.grid(alpha=0.3)
     ax.legend()
     written.append(_save(fig, out_dir / f"{stem}.speed.png", tight=False))
@@ -208,12 +208,12 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ax.plot(*_envelope(f["t_s"], per_s_to_per_h(f["fuel_rate_kgps"])), lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fuel rate (kg/h)")
-    _margins(fig, ax.set_title(f"{tag}: fuel rate, {f['fuel_kg'][-1]:.3f} kg in total").get_text())
+    _margins(fig, ax.set_title(f"{head}fuel rate, {f['fuel_kg'][-1]:.3f} kg in total").get_text())
     ax.grid(alpha=0.3)
     written.append(_save(fig, out_dir / f"{stem}.fuel_rate.png", tight=False))
     # Figure 2: operating points over BSFC, filled contours with a colour bar
     fig, ax = plt.subplots(figsize=(8, 5))
-    _margins(fig, f"{tag}: operating points over BSFC", right_in=0.2)  # before the colour bar, which takes its room from the axes
+    _margins(fig, f"{head}operating points over BSFC", right_in=0.2)  # before the colour bar, which takes its room from the axes
     eng = att.get("vehicle.json", {}).get("engine")
     rpm = radps_to_rpm(e["spd_engine_radps"])
     trq = np.asarray(e["trq_engine_nm"], float)
@@ -247,7 +247,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ax.plot(cells[:, 0], cells[:, 1], ".", ms=1.5, color="crimson", alpha=0.5, label="operating points")
     ax.set_xlabel("engine speed (rpm)")
     ax.set_ylabel("engine torque (N·m)")
-    ax.set_title(f"{tag}: operating points over BSFC")
+    ax.set_title(f"{head}operating points over BSFC")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     written.append(_save(fig, out_dir / f"{stem}.operating_points.png", tight=False))
@@ -268,7 +268,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     a2.set_ylabel("clutch slip (rpm)")
     a2.set_xlabel("time (s)")
     a2.grid(alpha=0.3)
-    _margins(fig, a1.set_title(f"{tag}: gear and on-coming clutch slip").get_text(), rows=2)
+    _margins(fig, a1.set_title(f"{head}gear and on-coming clutch slip").get_text(), rows=2)
     written.append(_save(fig, out_dir / f"{stem}.gear_slip.png", tight=False))
     return written
 
@@ -285,13 +285,14 @@ def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> 
     unit, conv = SPEED_UNITS[units or speed_unit_of(runs[0][2].get("cycle.json"))]
     fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True, layout="constrained")
     d0 = runs[0][1]["/driver"]
-    axes[0].plot(*_envelope(d0["t_s"], conv(d0["spd_target_mps"])), color="black", lw=0.8, ls=":", label=f"target ({runs[0][0]})")
+    axes[0].plot(*_envelope(d0["t_s"], conv(d0["spd_target_mps"])), color="black", lw=0.8, ls=":", label="\n".join(textwrap.wrap(f"target ({runs[0][0]})", 36)))
     for stem, cols, _ in runs:
         v, e, g, f = cols["/vehicle"], cols["/engine"], cols["/gearbox"], cols["/fuel"]
-        axes[0].plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), lw=0.9, label=stem)
-        axes[1].plot(*_envelope(e["t_s"], radps_to_rpm(e["spd_engine_radps"])), lw=0.7, label=stem)
-        axes[2].step(g["t_s"], g["gear"], where="post", lw=0.9, label=stem)
-        axes[3].plot(*_envelope(f["t_s"], f["fuel_kg"]), lw=1.0, label=f"{stem}: {f['fuel_kg'][-1]:.3f} kg")
+        label = "\n".join(textwrap.wrap(stem, 36))  # a long run name wraps: the legends beside the panels stay narrow
+        axes[0].plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), lw=0.9, label=label)
+        axes[1].plot(*_envelope(e["t_s"], radps_to_rpm(e["spd_engine_radps"])), lw=0.7, label=label)
+        axes[2].step(g["t_s"], g["gear"], where="post", lw=0.9, label=label)
+        axes[3].plot(*_envelope(f["t_s"], f["fuel_kg"]), lw=1.0, label="\n".join(textwrap.wrap(f"{stem}: {f['fuel_kg'][-1]:.3f} kg", 36)))
     for ax, lab in zip(axes, (f"speed ({unit})", "engine speed (rpm)", "gear", "fuel used (kg)")):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
@@ -300,6 +301,6 @@ def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> 
     axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[3].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1].set_xlabel("simulated time (s)")
-    axes[0].set_title("\n".join(textwrap.wrap(" vs ".join(r[0] for r in runs), 110)), fontsize=9)
+    fig.suptitle("\n".join(textwrap.wrap(" vs ".join(r[0] for r in runs), 130)), fontsize=9)  # over the whole figure, legends included
     name = ".vs.".join(r[0] for r in runs)[:200]
     return _save(fig, out_dir / f"{name}.overlay.png", tight=False)

@@ -198,6 +198,8 @@ def test_imports_of_odd_files_are_whole_and_readable(tmp_path, monkeypatch):
 
     monkeypatch.setattr(P, "write_text", fail_second)
     r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select"])
+    assert r.exit_code == 2 and "exists: give --force to replace it" in r.output and mine.read_text() == "my own vehicle\n", r.output
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select", "--force"])
     assert r.exit_code == 2 and "No space left on device" in r.output and "nothing of the import was kept" in r.output, r.output
     assert mine.read_text() == "my own vehicle\n" and [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]
     monkeypatch.undo()
@@ -212,7 +214,7 @@ def test_imports_of_odd_files_are_whole_and_readable(tmp_path, monkeypatch):
         real_commit(tmp, final)
 
     monkeypatch.setattr(atomic, "commit", fail_second_commit)
-    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select"])
+    r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select", "--force"])
     assert r.exit_code == 2 and "Input/output error" in r.output, r.output
     assert done[0] == mine and mine.read_text() == "my own vehicle\n"
     assert [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]

@@ -556,6 +556,8 @@ def test_sigterm_stops_a_parallel_study_promptly_even_behind_a_long_run(tmp_path
         ("kind: gear_sequence\ngear_sequence:\n  time_s: [0, 10, 20]\n  gear: [1, 2, 9]\n", ":7: gear_sequence.gear.2: gear 9 does not exist"),
         ("kind: fixed\nfixed:\n  gear: 7\n", ":6: fixed.gear: gear 7 does not exist"),
         ("kind: engine_speed\nengine_speed:\n  upshift_rpm: [1500, 1600]\n  downshift_rpm: [1000, 1100]\n", ":6: engine_speed.upshift_rpm: needs 3 values"),
+        ("kind: engine_speed\nengine_speed:\n  upshift_rpm: [1500, 1600]\n  downshift_rpm: [1000, 1100]\n", ":7: engine_speed.downshift_rpm: needs 3 values"),
+        ("kind: gear_sequence\ngear_sequence:\n  time_s: [0, 10, 20, 30]\n  gear: [1, 9,\n    2, 7]\n", ":8: gear_sequence.gear.3: gear 7 does not exist"),
     ],
 )
 def test_a_schedule_that_does_not_fit_the_vehicle_names_its_line(tmp_path, body, where):
@@ -566,3 +568,14 @@ def test_a_schedule_that_does_not_fit_the_vehicle_names_its_line(tmp_path, body,
     _clean(r)
     assert f"{sched}{where}" in r.stderr and "vehicle hd16t" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_flow_style_schedule_that_does_not_fit_names_the_keys_line(tmp_path):
+    sched = tmp_path / "s.yaml"
+    sched.write_text("{schema_version: 1, name: s,\n kind: fixed,\n fixed: {gear: 7}}\n")
+    r = invoke("run", HD16T, "--schedule", sched, "--cycle", "nycc", "--no-log", "--out", tmp_path / "o")
+    _clean(r)
+    assert f"{sched}:3: fixed.gear: gear 7" in r.stderr, r.stderr  # the key's own line, not the file's first
+    r = invoke("run", HD16T, "--alpha", "999", "--cycle", "nycc", "--no-log", "--out", tmp_path / "o")
+    _clean(r)
+    assert "α = 999° (given for this run" in r.stderr and "hd16t.yaml" not in r.stderr, r.stderr

@@ -81,8 +81,9 @@ def test_import_cli_writes_a_project_that_validates_and_drives_a_cycle(tmp_path)
         (lambda d: _edit(d / "APT-S Generic TqMax1200.vgbx", lambda b: b["TorqueConverter"].update(Enabled=False)), "has no torque converter"),
         (lambda d: _edit(d / "Class_9_RigidTruck_AT_Decl.vecto", lambda b: b.update(EngineFile="../../etc/passwd")), "must be a relative path"),
         (lambda d: _edit(d / "RigidTruck_6x2.vveh", lambda b: b.update(CdA=None)), "needs CdA"),
+        (lambda d: _edit(d / "RigidTruck_6x2.vveh", lambda b: b.update(CdA="abc")), "Body.CdA: CdA = 'abc' is not a finite number"),
     ],
-    ids=["missing-table", "bad-json", "bad-number", "no-converter", "path-escape", "no-cda"],
+    ids=["missing-table", "bad-json", "bad-number", "no-converter", "path-escape", "no-cda", "cda-text"],
 )
 def test_bad_vecto_input_is_exit_2_with_the_file_and_nothing_written(tmp_path, change, message):
     d = tmp_path / "job"
