@@ -278,7 +278,10 @@ def _simulate(compiled: Compiled, files: RunFiles, sink, progress, out_dir) -> S
     except OSError as exc:
         raise OutputError(f"cannot write the log in {out_dir}: {exc.strerror or exc}; nothing was left under a final name") from None
     except SimulationFault as fault:
-        fault.log_path = files.keep_fault_log(fault.time_s, str(fault))
+        try:
+            fault.log_path = files.keep_fault_log(fault.time_s, str(fault))
+        except OSError as exc:  # the fault is the news; that its log could not be kept is said beside it
+            fault.log_error = f"the log up to the fault could not be kept in {out_dir}: {exc.strerror or exc}"
         raise
 
 

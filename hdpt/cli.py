@@ -79,10 +79,15 @@ class Main(click.Group):
         try:
             return super().invoke(ctx)
         except HdptError as exc:
-            click.echo(f"error: {exc}", err=True)
-            log_path = getattr(exc, "log_path", None)
-            if log_path:
-                click.echo(f"the log up to the fault is in {log_path}", err=True)
+            try:
+                click.echo(f"error: {exc}", err=True)
+                log_path, log_error = getattr(exc, "log_path", None), getattr(exc, "log_error", None)
+                if log_path:
+                    click.echo(f"the log up to the fault is in {log_path}", err=True)
+                if log_error:
+                    click.echo(log_error, err=True)
+            except OSError:  # standard error is closed or full: the exit code still tells
+                pass
             ctx.exit(exc.exit_code)
         except _jit_cache.CACHE_ERRORS as exc:
             # numba's compiled-code cache is damaged: delete it and run the command once more, afresh

@@ -47,6 +47,7 @@ class SimulationFault(HdptError):
 
     exit_code = 3
     log_path: Path | None = None  # set by hdpt.api.run when it kept the log up to the fault
+    log_error: str | None = None  # set by hdpt.api.run when it could not (a full disk)
 
     def __init__(self, kind: str, time_s: float, state: dict[str, float], detail: str = ""):
         self.kind = kind

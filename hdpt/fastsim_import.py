@@ -64,7 +64,7 @@ class _Doc:
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
             try:
-                text = raw.decode("utf-8")
+                text = raw.decode("utf-8-sig")  # a byte-order mark, as some Windows editors write, is not content
                 self.data = json.loads(text, object_pairs_hook=_no_duplicates)
                 self.line_of = json_key_lines(text)
             except UnicodeDecodeError:

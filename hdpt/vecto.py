@@ -475,6 +475,13 @@ def engine_speed_schedule(name: str, ratios: list[float], idle_rpm: float, rated
 def import_vecto(path: str | Path, *, template: str = "hd16t", name: str | None = None) -> Imported:
     """Read a ``.vecto`` job (or a ``.vveh`` with its engine and gearbox named by ``EngineFile`` /
     ``GearboxFile`` beside it is not VECTO's way: give the job) into hdpt's vehicle and schedule dicts."""
+    try:
+        return _import_vecto(path, template=template, name=name)
+    finally:
+        _LINES.clear()  # the files' line maps serve this import's errors only
+
+
+def _import_vecto(path: str | Path, *, template: str, name: str | None) -> Imported:
     p = Path(path)
     if not p.is_file():
         raise UsageError(f"{p}: no such file")

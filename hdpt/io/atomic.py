@@ -102,30 +102,35 @@ def write_text(path: Path, text: str) -> None:
 
 def write_texts(items: Sequence[tuple[Path, str]]) -> None:
     """Several files, all or none. Each text goes to a temporary file beside its target first; only when
-    all are written are they put in place, and if putting one in place fails, the targets put already
-    get back what they held (or are removed if they were new). A full disk half-way changes nothing."""
+    all are written are they put in place, each target's old file (or symlink) moved aside first, and
+    if putting one in place fails, the old ones are moved back, themselves (inode, mode, link), and the
+    new ones removed. A full disk half-way changes nothing."""
     tmps: list[Path] = []
+    moved: list[tuple[Path, Path | None]] = []  # (target, its old file moved aside, or None: it had none)
     try:
         for path, text in items:
             check_target(path)
             tmps.append(temp_path(path))
             tmps[-1].write_text(text)
-        before = [(path, path.read_bytes() if path.is_file() else None) for path, _ in items]
-        done = 0
         try:
             for (path, _), tmp in zip(items, tmps):
-                commit(tmp, path)
-                done += 1
+                check_target(path)
+                aside = path.with_name(f".{path.name}.replaced-{os.getpid()}") if os.path.lexists(path) else None
+                if aside is not None:
+                    os.replace(path, aside)
+                moved.append((path, aside))
+                os.replace(tmp, path)
         except BaseException:
-            for path, old in before[:done]:
+            for path, aside in reversed(moved):
                 try:
-                    if old is None:
+                    if aside is not None:
+                        os.replace(aside, path)
+                    elif os.path.lexists(path):
                         path.unlink()
-                    else:
-                        path.write_bytes(old)
                 except OSError:
                     pass
             raise
+        discard(*(aside for _, aside in moved if aside is not None))
     finally:
         discard(*tmps)
 

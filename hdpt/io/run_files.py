@@ -57,12 +57,13 @@ class RunFiles:
         return self.log
 
     def keep_fault_log(self, time_s: float, message: str) -> Path | None:
-        """End the log with the fault and keep it as ``<stem>.fault.mcap``; returns its path."""
+        """End the log with the fault and keep it as ``<stem>.fault.mcap``; returns its path. An ``OSError``
+        (the disk full) leaves nothing under that name."""
         if self.log is None or self.mcap_path is None or self._tmp_log is None:
             return None
         self.log.event(time_s, FATAL, message, "hdpt")
         self.log.finish({"fault": message})
-        self._close()
+        self._close(strict=True)
         fault_path = self.mcap_path.with_name(f"{self.stem}.fault.mcap")
         atomic.commit(self._tmp_log, fault_path)
         self._tmp_log = None
@@ -77,7 +78,7 @@ class RunFiles:
                     atomic.check_target(final)  # still usable (checked again: a run takes a while)
             if self.log is not None:
                 self.log.finish(log_metadata)
-                self._close()
+                self._close(strict=True)
             if self.timeseries_path is not None and timeseries is not None and self.timeseries_format:
                 from hdpt.io.tables import timeseries_table, write_timeseries
 
@@ -103,10 +104,13 @@ class RunFiles:
             atomic.discard(self._tmp_log)
             self._tmp_log = None
 
-    def _close(self) -> None:
+    def _close(self, strict: bool = False) -> None:
+        """Close the log's stream. ``strict``: its last write failing (a full disk, a file-size limit) raises,
+        so that a log cut short is never committed; otherwise (discarding) it is ignored."""
         if self._stream is not None:
+            stream, self._stream = self._stream, None
             try:
-                self._stream.close()
+                stream.close()
             except OSError:
-                pass
-            self._stream = None
+                if strict:
+                    raise

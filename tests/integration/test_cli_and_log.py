@@ -369,3 +369,47 @@ def test_a_run_imports_no_scipy_linalg(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"  # nor the probe's "missing" mark left behind
+
+
+def _last_write_fails(monkeypatch):
+    """The log file's last write (the flush when it is closed) fails, as under a file-size limit."""
+    import hdpt.io.run_files as rf
+
+    real_open = rf.RunFiles.open_log
+
+    class Cut:
+        def __init__(self, f):
+            self.f = f
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+        def close(self):
+            self.f.close()
+            raise OSError(27, "File too large")
+
+    def open_log(self, **kw):
+        log = real_open(self, **kw)
+        if self._stream is not None:
+            self._stream = Cut(self._stream)  # the writer writes to the file itself; closing it fails
+        return log
+
+    monkeypatch.setattr(rf.RunFiles, "open_log", open_log)
+
+
+def test_a_log_whose_last_write_fails_is_not_committed(tmp_path, monkeypatch):
+    """A failed flush at close (a full disk, ulimit -f) is exit 2 with nothing under a final name, never a
+    cut-short MCAP that looks written; on a fault the fault is still reported (exit 3) and says its log was lost."""
+    _last_write_fails(monkeypatch)
+    r = CliRunner().invoke(main, ["run", str(HD16T), "--cycle", str(SHORT), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "File too large" in r.stderr, r.output
+    assert not (tmp_path / "o").exists() or list((tmp_path / "o").iterdir()) == []
+    d = yaml.safe_load(HD16T.read_text())
+    stalling_engine(d)
+    (tmp_path / "vehicles").mkdir()
+    p = tmp_path / "vehicles" / "weak.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    sched = str(ROOT / "schedules/baseline_engine_speed.yaml")
+    r = CliRunner().invoke(main, ["run", str(p), "--cycle", str(SHORT), "--schedule", sched, "--out", str(tmp_path / "f")])
+    assert r.exit_code == 3 and "engine_stall" in r.stderr and "the log up to the fault could not be kept" in r.stderr, r.output
+    assert not (tmp_path / "f").exists() or list((tmp_path / "f").iterdir()) == []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,6 +124,9 @@ def test_a_bad_value_in_a_json_vehicle_names_its_line(tmp_path):
     bad.write_text(text)
     r = CliRunner().invoke(main, ["import", "fastsim", str(bad), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and f"{bad}:{line}: chassis.drag_coef: expected a number" in r.output, r.output
+    bad.write_text("\ufeff" + text, encoding="utf-8")  # with a byte-order mark: the same
+    r = CliRunner().invoke(main, ["import", "fastsim", str(bad), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and f"{bad}:{line}: chassis.drag_coef: expected a number" in r.output, r.output
     bad.write_text(json.dumps(doc))  # all on one line
     r = CliRunner().invoke(main, ["import", "fastsim", str(bad), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and f"{bad}:1: chassis.drag_coef" in r.output, r.output
@@ -204,17 +208,23 @@ def test_imports_of_odd_files_are_whole_and_readable(tmp_path, monkeypatch):
     assert mine.read_text() == "my own vehicle\n" and [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]
     monkeypatch.undo()
 
-    # putting the second file in place fails: the first, put already, gets back what it held
-    real_commit, done = atomic.commit, []
+    # putting the second file in place fails: the first, put already, gets its old file back, itself
+    import os
 
-    def fail_second_commit(tmp, final):
-        done.append(final)
-        if len(done) == 2:
-            raise OSError(5, "Input/output error")
-        real_commit(tmp, final)
+    mine.chmod(0o600)
+    before = os.stat(mine)
+    real_replace, done = os.replace, []
 
-    monkeypatch.setattr(atomic, "commit", fail_second_commit)
+    def fail_second_put(src, dst):
+        if ".partial-" in str(src):
+            done.append(Path(dst))
+            if len(done) == 2:
+                raise OSError(5, "Input/output error")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", fail_second_put)
     r = CliRunner().invoke(main, ["import", "fastsim", str(VEH), "--out", str(o3), "--name", "2026_chrysler_pacifica_select", "--force"])
     assert r.exit_code == 2 and "Input/output error" in r.output, r.output
-    assert done[0] == mine and mine.read_text() == "my own vehicle\n"
+    after = os.stat(mine)
+    assert done[0] == mine and mine.read_text() == "my own vehicle\n" and (after.st_ino, after.st_mode) == (before.st_ino, before.st_mode)
     assert [f.name for f in o3.rglob("*") if f.is_file()] == [mine.name]

@@ -579,3 +579,14 @@ def test_a_flow_style_schedule_that_does_not_fit_names_the_keys_line(tmp_path):
     r = invoke("run", HD16T, "--alpha", "999", "--cycle", "nycc", "--no-log", "--out", tmp_path / "o")
     _clean(r)
     assert "α = 999° (given for this run" in r.stderr and "hd16t.yaml" not in r.stderr, r.stderr
+
+
+def test_a_closed_standard_error_keeps_the_errors_exit_code(tmp_path):
+    """The error message cannot be written (stderr's reader is gone): the exit code still says bad input (2)."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run([sys.executable, "-m", "hdpt", "run", str(tmp_path / "missing.yaml")], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=w, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 2

@@ -105,6 +105,9 @@ def test_a_bad_number_in_a_vecto_file_names_its_line(tmp_path):
     line = next(i for i, ln in enumerate(veh.read_text().splitlines(), start=1) if '"CurbWeight"' in ln)
     r = CliRunner().invoke(main, ["import", "vecto", str(d / JOB.name), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and f"{veh}:{line}: Body.CurbWeight: CurbWeight is missing or not a number" in r.output, r.output
+    from hdpt import vecto
+
+    assert vecto._LINES == {}  # the line maps are dropped after the import, failed or not
 
 
 def _edit(path: Path, fn) -> None:
