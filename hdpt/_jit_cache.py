@@ -166,7 +166,9 @@ def _without_blas_probe():
     for routines (np.dot, np.linalg) no hdpt kernel calls. While the probe's module is marked
     missing in ``sys.modules`` the probe finds no BLAS at once; numba then computes a vector np.dot
     with a loop, and anything that needs BLAS asks again when it is compiled, after this block.
-    Nothing is marked once numba's numpy support or scipy.linalg is loaded."""
+    Nothing is marked once numba's numpy support or scipy.linalg is loaded. The mark is
+    process-wide: another thread of the caller's that imports scipy.linalg during hdpt's first
+    compiled call (a fraction of a second) gets an ImportError; import it before, or after."""
     if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules or _BLAS_PROBE in sys.modules:
         yield
         return
