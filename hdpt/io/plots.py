@@ -25,7 +25,7 @@ from hdpt.units import mps_to_kmh, mps_to_mph, per_h_to_per_s, per_s_to_per_h, r
 
 def _save(fig, path: Path, tight: bool = True) -> Path:
     """The figure as a PNG, atomically. ``tight=False`` for figures laid out already (``_margins`` or
-    "constrained"): one drawing pass instead of two. zlib level 1: PNGs a little larger, written 3× faster."""
+    "constrained"): one drawing pass instead of two. zlib level 1: PNGs a little larger, written faster."""
     tmp = atomic.temp_path(path)
     try:
         fig.savefig(tmp, dpi=110, bbox_inches="tight" if tight else None, format="png", pil_kwargs={"compress_level": 1})
@@ -213,7 +213,8 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     written.append(_save(fig, out_dir / f"{stem}.fuel_rate.png", tight=False))
     # Figure 2: operating points over BSFC, filled contours with a colour bar
     fig, ax = plt.subplots(figsize=(8, 5))
-    _margins(fig, f"{head}operating points over BSFC", right_in=0.2)  # before the colour bar, which takes its room from the axes
+    title = f"{head}operating points over BSFC"
+    _margins(fig, title, right_in=0.2)  # before the colour bar, which takes its room from the axes
     eng = att.get("vehicle.json", {}).get("engine")
     rpm = radps_to_rpm(e["spd_engine_radps"])
     trq = np.asarray(e["trq_engine_nm"], float)
@@ -247,7 +248,7 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     ax.plot(cells[:, 0], cells[:, 1], ".", ms=1.5, color="crimson", alpha=0.5, label="operating points")
     ax.set_xlabel("engine speed (rpm)")
     ax.set_ylabel("engine torque (N·m)")
-    ax.set_title(f"{head}operating points over BSFC")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     written.append(_save(fig, out_dir / f"{stem}.operating_points.png", tight=False))
@@ -273,6 +274,11 @@ def plot_log(path: Path, out_dir: Path, units: str | None = None) -> list[Path]:
     return written
 
 
+def _legend_label(text: str) -> str:
+    """A run's legend entry, wrapped: the legends beside the overlay's panels stay narrow for long run names."""
+    return "\n".join(textwrap.wrap(text, 36))
+
+
 def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> Path:
     """Several runs' logs on one figure, on simulated time: speed (with the first run's target), engine speed,
     gear and fuel used. Written as ``<first stem>.vs.<second stem>….overlay.png``."""
@@ -285,14 +291,14 @@ def plot_overlay(paths: list[Path], out_dir: Path, units: str | None = None) -> 
     unit, conv = SPEED_UNITS[units or speed_unit_of(runs[0][2].get("cycle.json"))]
     fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True, layout="constrained")
     d0 = runs[0][1]["/driver"]
-    axes[0].plot(*_envelope(d0["t_s"], conv(d0["spd_target_mps"])), color="black", lw=0.8, ls=":", label="\n".join(textwrap.wrap(f"target ({runs[0][0]})", 36)))
+    axes[0].plot(*_envelope(d0["t_s"], conv(d0["spd_target_mps"])), color="black", lw=0.8, ls=":", label=_legend_label(f"target ({runs[0][0]})"))
     for stem, cols, _ in runs:
         v, e, g, f = cols["/vehicle"], cols["/engine"], cols["/gearbox"], cols["/fuel"]
-        label = "\n".join(textwrap.wrap(stem, 36))  # a long run name wraps: the legends beside the panels stay narrow
+        label = _legend_label(stem)
         axes[0].plot(*_envelope(v["t_s"], conv(v["spd_vehicle_mps"])), lw=0.9, label=label)
         axes[1].plot(*_envelope(e["t_s"], radps_to_rpm(e["spd_engine_radps"])), lw=0.7, label=label)
         axes[2].step(g["t_s"], g["gear"], where="post", lw=0.9, label=label)
-        axes[3].plot(*_envelope(f["t_s"], f["fuel_kg"]), lw=1.0, label="\n".join(textwrap.wrap(f"{stem}: {f['fuel_kg'][-1]:.3f} kg", 36)))
+        axes[3].plot(*_envelope(f["t_s"], f["fuel_kg"]), lw=1.0, label=_legend_label(f"{stem}: {f['fuel_kg'][-1]:.3f} kg"))
     for ax, lab in zip(axes, (f"speed ({unit})", "engine speed (rpm)", "gear", "fuel used (kg)")):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
