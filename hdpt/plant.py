@@ -28,6 +28,7 @@ from typing import Callable
 
 import numpy as np
 
+from hdpt import _aot
 from hdpt.api import RunInputs, check_step_and_log_rate, compile_inputs, load_inputs
 from hdpt.errors import UsageError
 from hdpt.sim import kernel as K
@@ -212,7 +213,7 @@ class Plant:
 
     def measure_array(self) -> np.ndarray:
         """The measurement as the ``M`` array (no objects: for loops that must be fast)."""
-        K.plant_measure(self.P, self.x, self.s, self.acc, self.w, self.m, self.k)
+        _aot.call(K.plant_measure, self.P, self.x, self.s, self.acc, self.w, self.m, self.k)
         return self.m
 
     def measure(self) -> Measurement:
@@ -248,7 +249,7 @@ class Plant:
         k0 = self.k
         k1 = min(k0 + n_ticks * self.tick_steps, self.compiled.n_steps)
         log = np.empty((n_log_rows(k0, k1, self.P.log_every), self.ncols))
-        status = K.run_segment(self.P, self.x, self.s, self.acc, k0, k1, log, self.ev, self.w)
+        status = _aot.call(K.run_segment, self.P, self.x, self.s, self.acc, k0, k1, log, self.ev, self.w)
         if status != K.OK:
             kf = int(self.s[S.fault_step])
             self._deliver(log[: n_log_rows(k0, kf + 1, self.P.log_every)], force=True)
@@ -282,7 +283,7 @@ class Plant:
         """The run so far (or complete) as ``hdpt.sim.run.SimResult``."""
         x, s = self.x, self.s
         if self.done and s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
-            K.emit_shift_quality(self.ev, x, s, self.P.t0_s + self.compiled.n_steps * self.P.dt_s)
+            _aot.call(K.emit_shift_quality, self.ev, x, s, self.P.t0_s + self.compiled.n_steps * self.P.dt_s)
         self.flush()
         n_ev = int(s[S.n_events])
         res = SimResult(self.compiled, self.x0, x, s, self.acc, self.ev[:n_ev].copy(), int(s[S.events_dropped]), self.k * self.P.dt_s)
@@ -336,7 +337,7 @@ class ReferenceController:
 
     def update_array(self, m: np.ndarray) -> tuple[float, float, int]:
         """(T_request, T_governor, gear 1-based) from the ``M`` array."""
-        t_cmd, t_gov, gear = controller_step(self.P, self.c, m, self.tick_s)
+        t_cmd, t_gov, gear = _aot.call(controller_step, self.P, self.c, m, self.tick_s)
         return float(t_cmd), float(t_gov), int(gear)
 
     def update(self, meas: Measurement | np.ndarray) -> Requests:

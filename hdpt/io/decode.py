@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hdpt import _aot
 from hdpt._jit import released
-from hdpt._jit_cache import call_rebuilding
 
 _POW10 = np.array([10.0**k for k in range(-30, 31)])
 _READ_AHEAD = 4  # chunks read and decoded ahead of the one being collected
@@ -173,7 +173,7 @@ def _scan_record(rec: bytes, wanted: np.ndarray):
     cap_msgs = max(1, len(raw) // 23)
     values = np.empty(max(1, len(raw) // 2))
     mc, mt, mf, mb = (np.empty(cap_msgs, np.int64) for _ in range(4))
-    nv, nm = scan_chunk(buf, wanted, values, 0, mc, mt, mf, mb, 0)
+    nv, nm = _aot.call(scan_chunk, buf, wanted, values, 0, mc, mt, mf, mb, 0)
     if nv < 0:
         return None
     return raw, values[:nv].copy(), mc[:nm], mt[:nm], mf[:nm], mb[:nm]
@@ -198,9 +198,9 @@ def read_numbers(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[st
         vals_parts, chan_parts, time_parts, first_parts = [], [], [], []
         offset = 0
         samples: dict[int, dict] = {}
-        # the compiled scanner loaded here, once, before the threads use it (and numba's start kept lean:
-        # hdpt._jit_cache.call_rebuilding, which also rebuilds a damaged cache)
-        call_rebuilding(scan_chunk, np.frombuffer(b"", np.uint8), wanted, np.empty(1), 0, *(np.empty(1, np.int64) for _ in range(4)), 0)
+        # the compiled scanner loaded here, once, before the threads use it: the ahead-of-time one, or
+        # numba's (hdpt._aot.call, which also rebuilds a damaged JIT cache)
+        _aot.call(scan_chunk, np.frombuffer(b"", np.uint8), wanted, np.empty(1), 0, *(np.empty(1, np.int64) for _ in range(4)), 0)
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="hdpt-log-decode") as pool:
             # decompression and the scan run without the GIL: two chunks at a time on two cores, a few
             # chunks read ahead (not the whole file)

@@ -23,7 +23,7 @@ import foxglove
 import numpy as np
 from foxglove.websocket import WebSocketServer
 
-from hdpt._jit_cache import call_rebuilding
+from hdpt import _aot
 from hdpt.errors import UsageError
 from hdpt.io.encode import HEADER_BYTES, encode_rows
 from hdpt.io.mcap_log import LOG_SCHEMA, _layout, channel_schema
@@ -112,7 +112,7 @@ class LiveView:
     def _encode(self, rows: np.ndarray) -> int:
         """Encode rows (1 × width) into ``self._buf`` as the log's records; returns bytes used."""
         first, cols, kinds, lit, lit_off = self._layout
-        used, bad = call_rebuilding(encode_rows, rows, _TIME_COL, 0, 0, self._ids, first, cols, kinds, lit, lit_off, self._buf, self._rec_off, self._rec_ns)
+        used, bad = _aot.call(encode_rows, rows, _TIME_COL, 0, 0, self._ids, first, cols, kinds, lit, lit_off, self._buf, self._rec_off, self._rec_ns)
         if bad:
             raise ValueError(f"{bad} non-finite values in the live log row at t = {rows[0, LOG.time_s]:.3f} s")
         return int(used)

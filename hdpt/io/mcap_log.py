@@ -21,8 +21,7 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from hdpt import __version__
-from hdpt._jit_cache import call_rebuilding
+from hdpt import __version__, _aot
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
 
@@ -351,7 +350,7 @@ class RunLog:
         rec_off = np.empty(n * nch, np.int64)
         rec_ns = np.empty(n, np.int64)
         args = (rows, int(LOG.time_s), self.start_ns, seq0, self.channel_ids, first, cols, kinds, lit, lit_off, buf, rec_off, rec_ns)
-        used, bad = call_rebuilding(encode_rows, *args)
+        used, bad = _aot.call(encode_rows, *args)
         if bad:
             raise ValueError(f"{bad} non-finite values in log rows near t = {rows[0, LOG.time_s]:.3f} s")
         return buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n)

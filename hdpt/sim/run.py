@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from hdpt._jit_cache import call_rebuilding
+from hdpt import _aot
 from hdpt.errors import SimulationFault, UsageError
 from hdpt.model.driver import FOOT_BRAKE, FOOT_THROTTLE
 from hdpt.model.gearbox import CL_STROKE, PROFILE_LINE
@@ -65,7 +65,7 @@ def initial_state(c: Compiled):
     gsp = P.gb.ratio[g0] * P.veh.final_ratio / P.veh.wheel_radius_m
     x[X.spd_turbine] = gsp * x[X.spd_vehicle]
     # engine at idle carrying the converter's load at the start speed ratio and the accessories
-    t_p, _, _, _ = call_rebuilding(torques, P.tc.ratio_axis, P.tc.torque_ratio, P.tc.capacity_nms2, P.tc.has_overrun, w_idle, x[X.spd_turbine], 0)
+    t_p, _, _, _ = _aot.call(torques, P.tc.ratio_axis, P.tc.torque_ratio, P.tc.capacity_nms2, P.tc.has_overrun, w_idle, x[X.spd_turbine], 0)
     t_aux = float(np.interp(w_idle, P.eng.spd_axis_radps, P.eng.aux_pwr_w)) / w_idle
     x[X.trq_engine] = t_p + t_aux
     x[X.int_governor] = min(max(t_p + t_aux, 0.0), P.ctl.gov_max_nm)
@@ -137,7 +137,7 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
         for k0 in range(0, c.n_steps, seg):
             k1 = min(k0 + seg, c.n_steps)
             log = np.empty((n_log_rows(k0, k1, P.log_every), ncols))
-            status = call_rebuilding(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
+            status = _aot.call(K.run_segment, P, x, s, acc, k0, k1, log, ev, w)
             if status != K.OK:
                 k = int(s[S.fault_step])
                 deliver(log[: n_log_rows(k0, k + 1, P.log_every)])
@@ -148,7 +148,7 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
             if progress is not None:
                 progress(k1 * P.dt_s, total)
         if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
-            K.emit_shift_quality(ev, x, s, P.t0_s + c.n_steps * P.dt_s)  # the run ended inside a shift's window
+            _aot.call(K.emit_shift_quality, ev, x, s, P.t0_s + c.n_steps * P.dt_s)  # the run ended inside a shift's window
             deliver(np.empty((0, ncols)))
         if behind is not None:
             behind.drain()

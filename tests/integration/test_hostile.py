@@ -281,7 +281,8 @@ def test_a_damaged_compiled_code_cache_is_rebuilt(tmp_path, damage):
     assert damaged, sorted(f.name for f in copy.rglob("*.nbi"))  # else nothing below is tested
     for f in damaged:
         f.write_bytes(damage)
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"HDPT_CACHE_DIR": str(tmp_path)}
+    # the JIT's cache, whatever else is installed (an ahead-of-time kernel would not read it)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"HDPT_CACHE_DIR": str(tmp_path), "HDPT_JIT": "1"}
     p = subprocess.run(
         [sys.executable, "-m", "hdpt", "run", str(HD16T), "--cycle", "nycc", "--no-log", "--out", str(tmp_path / "o")],
         cwd=ROOT,

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[2] / "hdpt"
-BASE = {"errors", "units", "_jit", "_jit_cache", "stop", "__version__"}  # importable from anywhere
+BASE = {"errors", "units", "_jit", "_jit_cache", "_aot", "stop", "__version__"}  # importable from anywhere
 # each part of the package and what it may import besides BASE: cli → api → config, io → compile → sim → model
 ALLOWED = {
     "model": set(),
@@ -27,6 +27,7 @@ ALLOWED = {
     "fastsim_import": {"config", "vecto"},  # hdpt import fastsim: a FASTSim vehicle, written as vecto's imports are
     "cli": {"api", "config", "fastsim_import", "hil", "io", "plant", "project", "study", "summary", "vecto"},
     "__main__": {"cli"},
+    "_aot_build": {"compile", "config", "sim"},  # the ahead-of-time build (setup.py): samples of the kernel's arguments
 }
 PURE = ("model", "sim")  # the physics and the kernel: nothing of files, YAML, MCAP, CAN or click
 FOREIGN_TO_PURE = {"yaml", "mcap", "click", "pydantic", "can", "cantools", "json", "csv"}

@@ -284,9 +284,10 @@ def test_hdpt_functions_cache_in_hdpts_own_folder_and_no_environment_is_set():
 
     if "NUMBA_CACHE_DIR" in os.environ:
         pytest.skip("NUMBA_CACHE_DIR set: numba's own choice is used")
+    cache_path = str(K.run_segment._cache._cache_path)  # numba imported, hdpt's functions made dispatchers (hdpt._jit)
     folder = _jit_cache.active_folder()
     assert folder is not None and folder.name == f"numba-{_jit_cache.source_hash()}"
-    assert str(K.run_segment._cache._cache_path).startswith(str(folder))
+    assert cache_path.startswith(str(folder))
     assert "NUMBA_CACHE_DIR" not in os.environ
 
     from numba import njit

@@ -1,0 +1,176 @@
+"""The kernel compiled ahead of time, and the choice between it and numba's JIT at every call.
+
+``pip install .`` compiles the compiled entry points that Python calls (the kernel's segment loop,
+the plant's measurement, the controller's step, the log encoder, the log scanner, ...) into
+extension modules, ``hdpt._native*`` (``hdpt._aot_build``, run by setup.py; numba's ahead-of-time
+compiler, for the generic CPU of the platform). A command it serves starts without importing
+numba or loading a JIT cache: ``hdpt run`` on a cached JIT kernel spends about a second on those.
+
+``call(fn, *args)`` runs the extension's function of that name when the extension was built from
+these very sources (``hdpt._jit_cache.source_hash``, also compiled into the extension) and the
+arguments have exactly the types it was compiled for (``fingerprint``; the extension's functions
+do not check their arguments themselves). Otherwise, or without an extension (a checkout, a
+failed build, ``HDPT_JIT=1``), it calls ``fn``, numba's JIT dispatcher, through
+``hdpt._jit_cache.call_rebuilding``. Both run the same code: a test compares them bit for bit.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hdpt._jit_cache import call_rebuilding, source_hash
+
+_PKG = Path(__file__).resolve().parent
+STAMP_FILE = _PKG / "_native.json"
+
+# the functions the extensions hold: name -> (module, attribute, extension); hdpt._aot_build gives each
+# its argument types. The segment loop and the plant's measurement, which inline the same phases, are
+# each compiled into an extension of their own: numba's ahead-of-time compiler fails to type the second
+# function of one extension that inlines the driver phase (numba 0.68)
+EXPORTS: dict[str, tuple[str, str, str]] = {
+    "run_segment": ("hdpt.sim.kernel", "run_segment", "_native_kernel"),
+    "plant_measure": ("hdpt.sim.kernel", "plant_measure", "_native_plant"),
+    "emit_shift_quality": ("hdpt.sim.kernel", "emit_shift_quality", "_native"),
+    "controller_step": ("hdpt.sim.control", "controller_step", "_native"),
+    "torques": ("hdpt.model.torque_converter", "torques", "_native"),
+    "encode_rows": ("hdpt.io.encode", "encode_rows", "_native"),
+    "scan_chunk": ("hdpt.io.decode", "scan_chunk", "_native"),
+}
+EXTENSIONS = tuple(dict.fromkeys(e for _, _, e in EXPORTS.values()))
+
+CALLS = {"native": 0, "jit": 0}  # how many calls each way, in this process (tests check a run's)
+
+
+def stamp_of(source: str) -> int:
+    """The source hash as the integer the extension returns from its ``stamp()``."""
+    return int(source, 16) % (1 << 62)
+
+
+def fingerprint(v: Any) -> Any:
+    """What numba's type of ``v`` depends on, computed without numba: for an array its dtype, rank,
+    C-contiguity, writability and alignment; a tuple's class and members; a scalar's kind."""
+    if isinstance(v, np.ndarray):
+        f = v.flags
+        return ("a", v.dtype.str, v.ndim, bool(f.c_contiguous), bool(f.writeable), bool(f.aligned))
+    if isinstance(v, tuple):
+        return (type(v).__name__, tuple(fingerprint(e) for e in v))
+    if isinstance(v, (bool, np.bool_)):
+        return "b1"
+    if type(v) in (float, np.float64):
+        return "f8"
+    if type(v) in (int, np.int64):
+        return "i8"
+    return type(v).__qualname__
+
+
+def fingerprint_args(args: tuple) -> str:
+    """The fingerprint of a whole argument list, as the text ``_native.json`` stores."""
+    return repr(tuple(fingerprint(a) for a in args))
+
+
+class _Native:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.loaded = False
+        self.stamp = -1
+        self.modules: dict[str, Any] = {}
+        self.functions: dict[str, Any] = {}
+        self.types: dict[str, str] = {}
+        self.why = ""
+        self.seen: dict[int, tuple[Any, Any]] = {}  # id -> (object, fingerprint): a parameter tuple's, once
+
+    def load(self) -> None:
+        with self.lock:
+            if self.loaded:
+                return
+            self.stamp, self.types, self.why = _load_stamp()
+            self.loaded = True
+
+    def function(self, name: str) -> Any:
+        """The extension's function ``name`` (its extension imported and checked on first use), or None."""
+        f = self.functions.get(name)
+        if f is None:
+            with self.lock:
+                ext = EXPORTS[name][2]
+                mod = self.modules.get(ext)
+                if mod is None:
+                    try:
+                        mod = importlib.import_module(f"hdpt.{ext}")
+                        if mod.stamp() != self.stamp:
+                            raise ImportError("its stamp does not match its sources")
+                    except Exception as exc:  # noqa: BLE001 — anything wrong with an extension means: use the JIT
+                        self.types = {k: v for k, v in self.types.items() if EXPORTS[k][2] != ext}
+                        self.why = f"the ahead-of-time extension hdpt.{ext} cannot be used ({type(exc).__name__}: {exc})"
+                        return None
+                    self.modules[ext] = mod
+                f = self.functions[name] = getattr(mod, name)
+        return f
+
+    def fingerprint_args(self, args: tuple) -> str:
+        parts = []
+        for a in args:
+            if isinstance(a, tuple):  # the parameter tuple (a hundred arrays): fingerprinted once per object
+                hit = self.seen.get(id(a))
+                if hit is None or hit[0] is not a:
+                    if len(self.seen) > 64:
+                        self.seen.clear()
+                    hit = (a, fingerprint(a))
+                    self.seen[id(a)] = hit
+                parts.append(hit[1])
+            else:
+                parts.append(fingerprint(a))
+        return repr(tuple(parts))
+
+
+_NATIVE = _Native()
+
+
+def _load_stamp() -> tuple[int, dict[str, str], str]:
+    """(stamp, {name: argument fingerprint}, "") or (-1, {}, why the extensions are not used)."""
+    if os.environ.get("HDPT_JIT", "") not in ("", "0"):
+        return -1, {}, "HDPT_JIT is set"
+    if not STAMP_FILE.is_file():
+        return -1, {}, "no ahead-of-time kernel is installed (a checkout, or the build was skipped)"
+    try:
+        meta = json.loads(STAMP_FILE.read_text())
+        src = source_hash()
+        if meta.get("source_hash") != src:
+            return -1, {}, "the ahead-of-time kernel was built from other sources"
+        if str(meta.get("numpy", "")).split(".")[0] != np.__version__.split(".")[0]:
+            return -1, {}, f"the ahead-of-time kernel was built against numpy {meta.get('numpy')}"
+        return stamp_of(src), {str(k): str(v) for k, v in meta["types"].items()}, ""
+    except Exception as exc:  # noqa: BLE001 — a damaged stamp file means: use the JIT
+        return -1, {}, f"the ahead-of-time kernel's stamp file cannot be read ({type(exc).__name__}: {exc})"
+
+
+def status() -> str:
+    """'' when the ahead-of-time kernel is in use, else why not."""
+    _NATIVE.load()
+    return _NATIVE.why
+
+
+def native(name: str, args: tuple) -> Any:
+    """The extension's function ``name`` if it serves ``args``, else None."""
+    if not _NATIVE.loaded:
+        _NATIVE.load()
+    want = _NATIVE.types.get(name)
+    if want is None or _NATIVE.fingerprint_args(args) != want:
+        return None
+    return _NATIVE.function(name)
+
+
+def call(fn: Any, *args: Any) -> Any:
+    """``fn(*args)``: by the ahead-of-time kernel where it serves these arguments, else by numba's JIT."""
+    f = native(fn.__name__, args)
+    if f is not None:
+        CALLS["native"] += 1
+        return f(*args)
+    CALLS["jit"] += 1
+    return call_rebuilding(fn, *args)

@@ -1,0 +1,167 @@
+"""The kernel compiled ahead of time (hdpt/_aot.py, hdpt/_aot_build.py) and numba imported only when
+the JIT is needed (hdpt/_jit.py).
+
+The extension tests run the installed hdpt in subprocesses started outside the checkout, so they see
+what ``pip install .`` built (CI) or what ``python -m hdpt._aot_build hdpt`` built in place (an editable
+install). Without an extension they are skipped, unless HDPT_EXPECT_AOT=1 (set by .ci/run): then a
+missing or unusable extension fails them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdpt import _aot
+
+ROOT = Path(__file__).resolve().parents[2]
+VEHICLE = str(ROOT / "vehicles/hd16t.yaml")
+
+
+def _child(code: str, cwd: Path, **env: str) -> dict:
+    """Run ``code`` in a fresh interpreter outside the checkout; it prints one JSON object last."""
+    full = {k: v for k, v in os.environ.items() if k not in ("HDPT_JIT", "PYTHONPATH")} | env
+    r = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=full, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+_STATUS = """
+import json, hdpt, hdpt._aot as a
+print(json.dumps({"status": a.status(), "file": hdpt.__file__}))
+"""
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> dict:
+    """The installed hdpt's extension status; skips (or fails under HDPT_EXPECT_AOT=1) without one."""
+    st = _child(_STATUS, tmp_path_factory.mktemp("status"))
+    if st["status"]:
+        if os.environ.get("HDPT_EXPECT_AOT") == "1":
+            pytest.fail(f"HDPT_EXPECT_AOT=1 but the installed hdpt ({st['file']}) runs no ahead-of-time kernel: {st['status']}")
+        pytest.skip(f"no usable ahead-of-time kernel in the installed hdpt: {st['status']}")
+    return st
+
+
+_RUN = """
+import json, sys
+from hdpt import _aot, cli
+try:
+    cli.main(sys.argv[1:] if len(sys.argv) > 1 else {args!r}, standalone_mode=False)
+except SystemExit:
+    pass
+print(json.dumps({{"numba": "numba" in sys.modules, "calls": _aot.CALLS, "status": _aot.status()}}))
+"""
+
+
+def test_a_run_and_a_plot_use_only_the_ahead_of_time_kernel_and_never_import_numba(installed, tmp_path):
+    out = tmp_path / "aot"
+    run = _child(_RUN.format(args=["run", VEHICLE, "--cycle", "nycc", "--out", str(out)]), tmp_path)
+    assert run["status"] == "" and not run["numba"], run
+    assert run["calls"]["jit"] == 0 and run["calls"]["native"] >= 3, run
+    log = next(out.glob("*.mcap"))
+    plot = _child(_RUN.format(args=["plot", str(log), "--out", str(tmp_path / "png")]), tmp_path)
+    assert not plot["numba"] and plot["calls"]["jit"] == 0 and plot["calls"]["native"] >= 2, plot
+
+
+def test_the_ahead_of_time_kernel_gives_the_jit_s_results_bit_for_bit(installed, tmp_path):
+    """The same shipped runs, fixed and adaptive, once each way: summaries and MCAP logs identical."""
+    for extra in ([], ["--stepping", "adaptive", "--schedule", str(ROOT / "schedules/hd16t_speed_throttle.yaml")]):
+        logs = {}
+        for way, env in (("aot", {}), ("jit", {"HDPT_JIT": "1"})):
+            out = tmp_path / f"{way}{len(extra)}"
+            r = _child(_RUN.format(args=["run", VEHICLE, "--cycle", "nycc", "--out", str(out), *extra]), tmp_path, **env)
+            assert (r["calls"]["jit"] == 0) == (way == "aot"), r
+            logs[way] = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+        assert logs["aot"].keys() == logs["jit"].keys()
+        for name, data in logs["aot"].items():
+            assert data == logs["jit"][name], f"{name} differs between the ahead-of-time and the JIT kernel ({extra})"
+
+
+_PLANT = """
+import json, sys
+import numpy as np
+from hdpt import _aot
+from hdpt.plant import Plant, ReferenceController
+p = Plant.from_files({vehicle!r}, cycle="nycc")
+ctl = ReferenceController(p)
+ms = []
+for _ in range(300):
+    m = p.measure_array()
+    ms.append(m.copy())
+    t, g, gear = ctl.update_array(m)
+    p.set_requests(t, gear, g)
+    p.step()
+print(json.dumps({{"m": np.array(ms).tolist(), "numba": "numba" in sys.modules, "calls": _aot.CALLS}}))
+"""
+
+
+def test_the_plant_and_the_controller_run_ahead_of_time_as_they_run_in_the_jit(installed, tmp_path):
+    aot = _child(_PLANT.format(vehicle=VEHICLE), tmp_path)
+    jit = _child(_PLANT.format(vehicle=VEHICLE), tmp_path, HDPT_JIT="1")
+    assert aot["calls"]["jit"] == 0 and not aot["numba"], aot["calls"]
+    assert jit["calls"]["native"] == 0
+    assert np.array_equal(np.array(aot["m"]), np.array(jit["m"]), equal_nan=True)
+
+
+# ----------------------------------------------------------------------------- without an extension
+
+
+def test_fingerprints_tell_apart_what_numba_types_apart():
+    a = np.zeros(4)
+    ro = np.zeros(4)
+    ro.flags.writeable = False
+    fp = _aot.fingerprint
+    assert fp(a) == fp(np.ones(9))  # shape and values do not matter
+    for other in (a[::2], ro, a.astype(np.float32), a.reshape(2, 2), a.astype(np.int64)):
+        assert fp(other) != fp(a)
+    assert fp(1.5) == fp(np.float64(2.0)) != fp(np.float32(1.5))
+    assert fp(3) == fp(np.int64(3)) != fp(np.int32(3))
+    assert fp(True) != fp(1)
+    assert fp((1.0, a)) != fp((1, a))
+
+
+def test_arguments_of_other_types_or_other_sources_go_to_the_jit(monkeypatch):
+    """With a stamp file for other sources, or arguments of other types, ``native`` serves nothing."""
+    from hdpt.sim import kernel as K
+
+    nat = _aot._Native()
+    monkeypatch.setattr(_aot, "_NATIVE", nat)
+    monkeypatch.setattr(_aot, "source_hash", lambda: "0" * 16)
+    assert _aot.status() != ""
+    assert _aot.native("torques", (np.zeros(2),)) is None
+    nat2 = _aot._Native()
+    nat2.loaded = True
+    nat2.types = {"torques": _aot.fingerprint_args((np.zeros(2), 1.0))}
+    monkeypatch.setattr(_aot, "_NATIVE", nat2)
+    monkeypatch.setattr(nat2, "function", lambda name: K.torques)
+    assert _aot.native("torques", (np.zeros(2), 1.0)) is K.torques
+    assert _aot.native("torques", (np.zeros(2)[::1].astype(np.float32), 1.0)) is None
+    assert _aot.native("torques", (np.zeros(2), 1)) is None
+
+
+_LAZY = """
+import json, sys
+import hdpt.sim.kernel as K, hdpt.model.driver as D
+before = "numba" in sys.modules
+kinds = [type(K.phase_driver).__name__, type(K.__dict__["pedals"]).__name__]
+K.phase_driver.py_func  # the plain function: no numba
+still = "numba" in sys.modules
+from hdpt._jit import materialize
+materialize()
+after = [type(K.phase_driver).__name__, type(K.__dict__["pedals"]).__name__, type(D.pedals).__name__]
+print(json.dumps({"before": before, "still": still, "kinds": kinds, "after": after}))
+"""
+
+
+def test_numba_is_imported_only_when_compiled_code_is_needed_and_then_every_module_sees_dispatchers(tmp_path):
+    r = _child(_LAZY, tmp_path, HDPT_JIT="1", PYTHONPATH=str(ROOT))
+    assert r["before"] is False and r["still"] is False, r
+    assert r["kinds"] == ["Deferred", "Deferred"]
+    assert r["after"] == ["CPUDispatcher"] * 3, r
