@@ -1,14 +1,17 @@
 """End-to-end benchmark of `hdpt run vehicles/hd16t.yaml`. Prints one JSON line.
 
-Measures, on this machine:
-* the first run's JIT compile cost (a fresh, empty cache folder), then
+Measures, on this machine, for the ahead-of-time kernel (where the hdpt run here has it: an install,
+or ``python -m hdpt._aot_build hdpt`` in a checkout) and for numba's JIT (``HDPT_JIT=1``), alternating:
+* the first run on a fresh, empty cache folder (the JIT compiles there; the extension does not), then
 * the median of N warm runs of the whole command (process start, load, simulate, write log and
   summary) and the peak resident memory of those processes, and
 * the median of N warm runs with ``--no-log``, so the cost of writing the 50 Hz MCAP log is
   visible on its own, and
 * the median of N ``hdpt plot`` runs on the 50 Hz log written (its four figures).
 
-    python bench/bench_run.py [--repeat 5]
+    python bench/bench_run.py [--repeat 5] [--kernels aot,jit]
+
+One JSON line per stepping mode and kernel.
 """
 
 from __future__ import annotations
@@ -38,45 +41,63 @@ def timed_cli(args, env) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024
 
 
+def kernel_status(env) -> str:
+    """'ahead-of-time' when the hdpt that ``python -m hdpt`` imports here runs the installed extension, else 'jit: why'."""
+    code = "import hdpt._aot as a; print(a.status() or 'ahead-of-time')"
+    why = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout.strip()
+    return why if why == "ahead-of-time" else f"jit: {why}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--modes", default="fixed,adaptive")
+    ap.add_argument("--kernels", default="aot,jit", help="aot: the ahead-of-time kernel where installed; jit: HDPT_JIT=1 (numba); both alternate")
     a = ap.parse_args()
     med = statistics.median
     with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "HDPT_CACHE_DIR": str(Path(tmp) / "cache")}
-        env.pop("NUMBA_CACHE_DIR", None)
+        base = {**os.environ, "HDPT_CACHE_DIR": str(Path(tmp) / "cache")}
+        base.pop("NUMBA_CACHE_DIR", None)
+        envs = {k: base | {"HDPT_JIT": "1" if k == "jit" else "0"} for k in a.kernels.split(",")}
+        status = {k: kernel_status(e) for k, e in envs.items()}
         out = str(Path(tmp) / "runs")
-        cold, cold_mb = timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], env)
+        # the first run of each kernel on an empty JIT cache: the JIT compiles, the ahead-of-time kernel does not
+        first = {k: timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], envs[k]) for k in reversed(list(envs))}
         for mode in a.modes.split(","):
             cmd = ["run", "vehicles/hd16t.yaml", "--out", out, "--stepping", mode]
-            warm_runs = [timed_cli(cmd, env) for _ in range(a.repeat)]
-            no_log_runs = [timed_cli([*cmd, "--no-log"], env) for _ in range(a.repeat)]
             stem = "hd16t-ftp75-baseline_engine_speed" + ("" if mode == "fixed" else f"-{mode}")
-            mcap_mb = (Path(out) / f"{stem}.mcap").stat().st_size / 1e6
-            plot_runs = [timed_cli(["plot", str(Path(out) / f"{stem}.mcap"), "--out", str(Path(tmp) / "plots")], env) for _ in range(a.repeat)]
-            print(
-                json.dumps(
-                    {
-                        "bench": "run_end_to_end",
-                        "command": f"hdpt run vehicles/hd16t.yaml --stepping {mode}",
-                        "repeat": a.repeat,
-                        "first_run_with_compile_s": round(cold, 3) if mode == "fixed" else None,
-                        "jit_compile_s_estimate": round(cold - med(w for w, _ in warm_runs), 3) if mode == "fixed" else None,
-                        "warm_run_median_s": round(med(w for w, _ in warm_runs), 3),
-                        "warm_run_min_s": round(min(w for w, _ in warm_runs), 3),
-                        "warm_no_log_median_s": round(med(w for w, _ in no_log_runs), 3),
-                        "warm_no_log_min_s": round(min(w for w, _ in no_log_runs), 3),
-                        "peak_rss_mb_warm": round(max(m for _, m in warm_runs), 1),
-                        "peak_rss_mb_first_run": round(cold_mb, 1),
-                        "mcap_mb": round(mcap_mb, 2),
-                        "plot_median_s": round(med(w for w, _ in plot_runs), 3),  # hdpt plot of that 50 Hz log: four figures
-                        "plot_min_s": round(min(w for w, _ in plot_runs), 3),
-                    }
-                ),
-                flush=True,
-            )
+            log = str(Path(out) / f"{stem}.mcap")
+            runs: dict[str, dict[str, list[tuple[float, float]]]] = {k: {"log": [], "no_log": [], "plot": []} for k in envs}
+            for _ in range(a.repeat):  # the kernels alternate, so a drift of the machine's speed moves both alike
+                for k, env in envs.items():
+                    runs[k]["log"].append(timed_cli(cmd, env))
+                    runs[k]["no_log"].append(timed_cli([*cmd, "--no-log"], env))
+                    runs[k]["plot"].append(timed_cli(["plot", log, "--out", str(Path(tmp) / "plots")], env))
+            mcap_mb = Path(log).stat().st_size / 1e6
+            for k, r in runs.items():
+                warm = med(w for w, _ in r["log"])
+                print(
+                    json.dumps(
+                        {
+                            "bench": "run_end_to_end",
+                            "command": f"hdpt run vehicles/hd16t.yaml --stepping {mode}",
+                            "kernel": status[k],
+                            "repeat": a.repeat,
+                            "first_run_s": round(first[k][0], 3) if mode == "fixed" else None,
+                            "jit_compile_s_estimate": round(first[k][0] - warm, 3) if mode == "fixed" and k == "jit" else None,
+                            "warm_run_median_s": round(warm, 3),
+                            "warm_run_min_s": round(min(w for w, _ in r["log"]), 3),
+                            "warm_no_log_median_s": round(med(w for w, _ in r["no_log"]), 3),
+                            "warm_no_log_min_s": round(min(w for w, _ in r["no_log"]), 3),
+                            "peak_rss_mb_warm": round(max(m for _, m in r["log"]), 1),
+                            "peak_rss_mb_first_run": round(first[k][1], 1),
+                            "mcap_mb": round(mcap_mb, 2),
+                            "plot_median_s": round(med(w for w, _ in r["plot"]), 3),  # hdpt plot of that 50 Hz log: four figures
+                            "plot_min_s": round(min(w for w, _ in r["plot"]), 3),
+                        }
+                    ),
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":
