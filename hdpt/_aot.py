@@ -70,9 +70,14 @@ def fingerprint(v: Any) -> Any:
     return type(v).__qualname__
 
 
-def fingerprint_args(args: tuple) -> str:
-    """The fingerprint of a whole argument list, as the text ``_native.json`` stores."""
-    return repr(tuple(fingerprint(a) for a in args))
+def fingerprint_args(args: tuple) -> tuple:
+    """The fingerprints of a whole argument list (``_native.json`` stores them as JSON lists)."""
+    return tuple(fingerprint(a) for a in args)
+
+
+def _tuples(v: Any) -> Any:
+    """JSON's lists back into the tuples ``fingerprint`` makes."""
+    return tuple(_tuples(e) for e in v) if isinstance(v, list) else v
 
 
 class _Native:
@@ -82,9 +87,9 @@ class _Native:
         self.stamp = -1
         self.modules: dict[str, Any] = {}
         self.functions: dict[str, Any] = {}
-        self.types: dict[str, str] = {}
+        self.types: dict[str, tuple] = {}
         self.why = ""
-        self.seen: dict[int, tuple[Any, Any]] = {}  # id -> (object, fingerprint): a parameter tuple's, once
+        self.verdicts: dict[tuple[str, int, int], tuple[Any, bool]] = {}  # (name, position, id) -> (tuple, matches)
 
     def load(self) -> None:
         with self.lock:
@@ -113,26 +118,32 @@ class _Native:
                 f = self.functions[name] = getattr(mod, name)
         return f
 
-    def fingerprint_args(self, args: tuple) -> str:
-        parts = []
-        for a in args:
-            if isinstance(a, tuple):  # the parameter tuple (a hundred arrays): fingerprinted once per object
-                hit = self.seen.get(id(a))
+    def serves(self, name: str, args: tuple) -> bool:
+        """Whether ``args`` have the types the extension's ``name`` was built for. A tuple argument (the
+        parameters, a hundred arrays) is compared once per object: a call per 10 ms tick of hdpt.plant
+        costs a few microseconds here, not the hundred a fresh walk of the parameters takes."""
+        want = self.types.get(name)
+        if want is None or len(want) != len(args):
+            return False
+        for i, (a, w) in enumerate(zip(args, want)):
+            if isinstance(a, tuple):
+                key = (name, i, id(a))
+                hit = self.verdicts.get(key)
                 if hit is None or hit[0] is not a:
-                    if len(self.seen) > 64:
-                        self.seen.clear()
-                    hit = (a, fingerprint(a))
-                    self.seen[id(a)] = hit
-                parts.append(hit[1])
-            else:
-                parts.append(fingerprint(a))
-        return repr(tuple(parts))
+                    if len(self.verdicts) > 256:
+                        self.verdicts.clear()
+                    hit = self.verdicts[key] = (a, fingerprint(a) == w)
+                if not hit[1]:
+                    return False
+            elif fingerprint(a) != w:
+                return False
+        return True
 
 
 _NATIVE = _Native()
 
 
-def _load_stamp() -> tuple[int, dict[str, str], str]:
+def _load_stamp() -> tuple[int, dict[str, tuple], str]:
     """(stamp, {name: argument fingerprint}, "") or (-1, {}, why the extensions are not used)."""
     if os.environ.get("HDPT_JIT", "") not in ("", "0"):
         return -1, {}, "HDPT_JIT is set"
@@ -145,7 +156,7 @@ def _load_stamp() -> tuple[int, dict[str, str], str]:
             return -1, {}, "the ahead-of-time kernel was built from other sources"
         if str(meta.get("numpy", "")).split(".")[0] != np.__version__.split(".")[0]:
             return -1, {}, f"the ahead-of-time kernel was built against numpy {meta.get('numpy')}"
-        return stamp_of(src), {str(k): str(v) for k, v in meta["types"].items()}, ""
+        return stamp_of(src), {str(k): _tuples(v) for k, v in meta["types"].items()}, ""
     except Exception as exc:  # noqa: BLE001 — a damaged stamp file means: use the JIT
         return -1, {}, f"the ahead-of-time kernel's stamp file cannot be read ({type(exc).__name__}: {exc})"
 
@@ -160,10 +171,7 @@ def native(name: str, args: tuple) -> Any:
     """The extension's function ``name`` if it serves ``args``, else None."""
     if not _NATIVE.loaded:
         _NATIVE.load()
-    want = _NATIVE.types.get(name)
-    if want is None or _NATIVE.fingerprint_args(args) != want:
-        return None
-    return _NATIVE.function(name)
+    return _NATIVE.function(name) if _NATIVE.serves(name, args) else None
 
 
 def call(fn: Any, *args: Any) -> Any:

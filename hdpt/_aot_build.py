@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -29,6 +31,7 @@ from hdpt import _aot
 from hdpt._jit_cache import source_hash
 
 DATA = Path(__file__).resolve().parent / "data"
+_ROOT = Path(__file__).resolve().parents[1]  # the folder holding this hdpt package
 
 
 def samples() -> dict[str, tuple]:
@@ -82,38 +85,61 @@ def _release_gil_flags() -> Any:
     return base
 
 
-def build(folder: str | Path) -> list[Path]:
-    """Compile the extensions into ``folder`` (the package's folder); returns their paths."""
+def compile_extension(ext: str, work: str | Path) -> None:
+    """Compile one extension module (``hdpt._aot.EXTENSIONS``) into ``work``; ``build`` runs each in a process of its own."""
     import warnings
 
-    import numba
     from numba import typeof, types
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # numba.pycc's pending-deprecation notice
         from numba.pycc import CC, compiler
 
+    args = samples()
+    base = _release_gil_flags()
+    try:
+        cc = CC(ext)
+        cc.output_dir = str(work)
+        cc.use_nrt = False
+        cc.target_cpu = ""  # numba's default: the generic CPU of the platform
+        cc.export("stamp", types.int64())(_stamp_function(_aot.stamp_of(source_hash())))
+        for name, (module, attr, e) in _aot.EXPORTS.items():
+            if e == ext:
+                fn = getattr(importlib.import_module(module), attr)
+                cc.export(name, (*(typeof(v) for v in args[name]),))(fn.py_func)
+        cc.compile()
+    finally:
+        compiler.Flags = base  # type: ignore[misc]
+
+
+def build(folder: str | Path, jobs: int | None = None) -> list[Path]:
+    """Compile the extensions into ``folder`` (the package's folder), ``jobs`` at a time (default: one
+    per core, at most two: the kernel's takes most of the time); returns their paths."""
+    import numba
+
     folder = Path(folder)
     src = source_hash()
-    args = samples()
-    fps = {name: _aot.fingerprint_args(a) for name, a in args.items()}
+    fps = {name: _aot.fingerprint_args(a) for name, a in samples().items()}
     work = Path(tempfile.mkdtemp(prefix="hdpt-aot-"))
-    base = _release_gil_flags()
-    stamp = _aot.stamp_of(src)
+    jobs = jobs or max(1, min(2, os.cpu_count() or 1))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH", "")) if p)  # this very hdpt
+    code = "import sys; from hdpt._aot_build import compile_extension; compile_extension(sys.argv[1], sys.argv[2])"
     try:
-        built = []
-        for ext in _aot.EXTENSIONS:
-            cc = CC(ext)
-            cc.output_dir = str(work)
-            cc.use_nrt = False
-            cc.target_cpu = ""  # numba's default: the generic CPU of the platform
-            cc.export("stamp", types.int64())(_stamp_function(stamp))
-            for name, (module, attr, e) in _aot.EXPORTS.items():
-                if e == ext:
-                    fn = getattr(importlib.import_module(module), attr)
-                    cc.export(name, (*(typeof(v) for v in args[name]),))(fn.py_func)
-            cc.compile()
-            built += [p for p in work.glob(f"{ext}.*") if p.suffix in (".so", ".pyd")]
+        waiting = list(_aot.EXTENSIONS)  # the kernel's first: it takes longest
+        running: list[tuple[str, subprocess.Popen]] = []
+        while waiting or running:
+            while waiting and len(running) < jobs:
+                ext = waiting.pop(0)
+                running.append((ext, subprocess.Popen([sys.executable, "-c", code, ext, str(work)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)))
+            ext, proc = running.pop(0)
+            out, _ = proc.communicate()
+            if proc.returncode != 0:
+                for _, other in running:
+                    other.kill()
+                tail = out.decode(errors="replace").strip().splitlines()[-12:]
+                raise RuntimeError(f"compiling hdpt.{ext} failed (exit {proc.returncode}):\n" + "\n".join(tail))
+        built = [p for ext in _aot.EXTENSIONS for p in work.glob(f"{ext}.*") if p.suffix in (".so", ".pyd")]
         for old in folder.glob("_native*"):
             old.unlink()
         for p in built:
@@ -122,7 +148,6 @@ def build(folder: str | Path) -> list[Path]:
         (folder / _aot.STAMP_FILE.name).write_text(json.dumps(meta, indent=1) + "\n")  # last: the extensions are in place
         return [folder / p.name for p in built]
     finally:
-        compiler.Flags = base  # type: ignore[misc]
         shutil.rmtree(work, ignore_errors=True)
 
 

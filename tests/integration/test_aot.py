@@ -138,7 +138,7 @@ def test_arguments_of_other_types_or_other_sources_go_to_the_jit(monkeypatch):
     assert _aot.native("torques", (np.zeros(2),)) is None
     nat2 = _aot._Native()
     nat2.loaded = True
-    nat2.types = {"torques": _aot.fingerprint_args((np.zeros(2), 1.0))}
+    nat2.types = {"torques": _aot._tuples(json.loads(json.dumps(_aot.fingerprint_args((np.zeros(2), 1.0)))))}  # as _native.json holds it
     monkeypatch.setattr(_aot, "_NATIVE", nat2)
     monkeypatch.setattr(nat2, "function", lambda name: K.torques)
     assert _aot.native("torques", (np.zeros(2), 1.0)) is K.torques
