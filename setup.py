@@ -25,6 +25,8 @@ class BuildPyWithKernel(build_py):
         super().run()
         if self.dry_run or getattr(self, "editable_mode", False):
             return
+        for old in (Path(self.build_lib) / "hdpt").glob("_native*"):  # an earlier build's, never packed with this one
+            old.unlink()
         sys.path.insert(0, str(ROOT))
         t0 = time.perf_counter()
         try:

@@ -21,7 +21,7 @@ import json
 import os
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -46,6 +46,13 @@ EXPORTS: dict[str, tuple[str, str, str]] = {
 EXTENSIONS = tuple(dict.fromkeys(e for _, _, e in EXPORTS.values()))
 
 CALLS = {"native": 0, "jit": 0}  # how many calls each way, in this process (tests check a run's)
+_ON_FIRST_JIT: list[Callable[[str], None]] = []  # at most one: told at the next call the JIT serves (hdpt.cli)
+
+
+def on_first_jit(callback: Callable[[str], None]) -> None:
+    """Have ``callback(why)`` called once, at the next call the JIT serves (the CLI says so when the
+    JIT's cache is empty: that run compiles for about a minute). Replaces a callback not yet called."""
+    _ON_FIRST_JIT[:] = [callback]
 
 
 def stamp_of(source: str) -> int:
@@ -181,4 +188,6 @@ def call(fn: Any, *args: Any) -> Any:
         CALLS["native"] += 1
         return f(*args)
     CALLS["jit"] += 1
+    while _ON_FIRST_JIT:
+        _ON_FIRST_JIT.pop()(_NATIVE.why or f"{fn.__name__} was called with arguments of other types than the ahead-of-time kernel's")
     return call_rebuilding(fn, *args)

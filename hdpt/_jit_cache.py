@@ -56,6 +56,14 @@ def cache_dir() -> Path:
     return base / f"numba-{source_hash()}"
 
 
+def looks_cold() -> bool:
+    """Whether this tree's JIT cache holds no compiled function yet (a JIT run would compile first)."""
+    try:
+        return not any((_folder or cache_dir()).rglob("*.nbi"))
+    except OSError:
+        return True
+
+
 _folder: Path | None = None
 
 

@@ -11,7 +11,7 @@ import time
 
 import click
 
-from hdpt import __version__, _jit_cache, stop
+from hdpt import __version__, _aot, _jit_cache, stop
 from hdpt.errors import HdptError
 
 
@@ -121,6 +121,14 @@ class Main(click.Group):
 @click.version_option(__version__, prog_name="hdpt")
 def main() -> None:
     """hdpt — heavy-duty powertrain simulator (see README.md)."""
+    _aot.on_first_jit(_say_compiling)
+
+
+def _say_compiling(why: str) -> None:
+    """Said once, on a terminal, when numba's JIT is about to serve with an empty cache (the run
+    compiles first, silently, for about a minute)."""
+    if sys.stderr.isatty() and _jit_cache.looks_cold():
+        click.echo(f"hdpt: {why}; compiling the kernel with numba's JIT (about a minute, once: it is cached)", err=True)
 
 
 @main.command()

@@ -165,3 +165,34 @@ def test_numba_is_imported_only_when_compiled_code_is_needed_and_then_every_modu
     assert r["before"] is False and r["still"] is False, r
     assert r["kinds"] == ["Deferred", "Deferred"]
     assert r["after"] == ["CPUDispatcher"] * 3, r
+
+
+def test_the_cli_says_once_on_a_terminal_that_the_jit_is_compiling(monkeypatch, capsys):
+    """``hdpt`` registers ``_say_compiling`` for the next JIT call; it speaks on a terminal with a cold cache only."""
+    from hdpt import _jit_cache, cli
+
+    calls = []
+    monkeypatch.setattr(_aot, "_ON_FIRST_JIT", [])
+    monkeypatch.setattr(_aot, "call_rebuilding", lambda fn, *a: calls.append(a) or 0)
+    monkeypatch.setattr(_aot, "native", lambda name, args: None)
+    told = []
+    _aot.on_first_jit(told.append)
+    _aot.on_first_jit(told.append)  # replaces, never stacks
+    _aot.call(_aot.call, 1)
+    _aot.call(_aot.call, 2)
+    assert len(told) == 1 and len(calls) == 2
+
+    class Tty:
+        def __init__(self, tty):
+            self.tty = tty
+
+        def isatty(self):
+            return self.tty
+
+    for tty, cold, says in ((True, True, True), (False, True, False), (True, False, False)):
+        monkeypatch.setattr(cli.sys, "stderr", Tty(tty))
+        monkeypatch.setattr(_jit_cache, "looks_cold", lambda cold=cold: cold)
+        monkeypatch.setattr(cli.click, "echo", lambda msg, err=False: print(msg))
+        cli._say_compiling("no ahead-of-time kernel is installed")
+        out = capsys.readouterr().out
+        assert ("compiling the kernel with numba's JIT" in out) == says, (tty, cold, out)
