@@ -96,6 +96,7 @@ class _Native:
         self.functions: dict[str, Any] = {}
         self.types: dict[str, tuple] = {}
         self.why = ""
+        self.files: dict[str, Any] = {}  # extension -> [size, sha256] as built
         self.verdicts: dict[tuple[str, int, int], tuple[Any, bool]] = {}  # (name, position, id) -> (tuple, matches)
 
     def load(self) -> None:
@@ -103,6 +104,8 @@ class _Native:
             if self.loaded:
                 return
             self.stamp, self.types, self.why = _load_stamp()
+            if self.stamp >= 0:
+                self.files = json.loads(STAMP_FILE.read_text()).get("files", {})
             self.loaded = True
 
     def function(self, name: str) -> Any:
@@ -114,6 +117,7 @@ class _Native:
                 mod = self.modules.get(ext)
                 if mod is None:
                     try:
+                        _check_file(ext, self.files.get(ext))  # a truncated library would kill the process in dlopen
                         mod = importlib.import_module(f"hdpt.{ext}")
                         if mod.stamp() != self.stamp:
                             raise ImportError("its stamp does not match its sources")
@@ -142,6 +146,7 @@ class _Native:
                     hit = self.verdicts[key] = (a, fingerprint(a) == w)
                 if not hit[1]:
                     return False
+                # (the arrays inside are taken as they were: changing one's dtype or shape in place is not supported)
             elif fingerprint(a) != w:
                 return False
         return True
@@ -150,9 +155,27 @@ class _Native:
 _NATIVE = _Native()
 
 
+def extension_path(ext: str) -> Path | None:
+    """The built file of extension ``ext`` in the package folder, if there is one."""
+    found = [p for p in _PKG.glob(f"{ext}.*") if p.suffix in (".so", ".pyd")]
+    return found[0] if len(found) == 1 else None
+
+
+def _check_file(ext: str, want: Any) -> None:
+    """Refuse an extension file that is not the one built (size and SHA-256 in ``_native.json``)."""
+    import hashlib
+
+    path = extension_path(ext)
+    if path is None or not isinstance(want, list) or len(want) != 2:
+        raise ImportError("its file is missing or not recorded")
+    data = path.read_bytes()
+    if len(data) != want[0] or hashlib.sha256(data).hexdigest() != want[1]:
+        raise ImportError(f"{path.name} is not the file that was built (damaged or replaced)")
+
+
 def _load_stamp() -> tuple[int, dict[str, tuple], str]:
     """(stamp, {name: argument fingerprint}, "") or (-1, {}, why the extensions are not used)."""
-    if os.environ.get("HDPT_JIT", "") not in ("", "0"):
+    if os.environ.get("HDPT_JIT", "").strip().lower() not in ("", "0", "false", "no", "off"):
         return -1, {}, "HDPT_JIT is set"
     if not STAMP_FILE.is_file():
         return -1, {}, "no ahead-of-time kernel is installed (a checkout, or the build was skipped)"
@@ -163,7 +186,12 @@ def _load_stamp() -> tuple[int, dict[str, tuple], str]:
             return -1, {}, "the ahead-of-time kernel was built from other sources"
         if str(meta.get("numpy", "")).split(".")[0] != np.__version__.split(".")[0]:
             return -1, {}, f"the ahead-of-time kernel was built against numpy {meta.get('numpy')}"
-        return stamp_of(src), {str(k): _tuples(v) for k, v in meta["types"].items()}, ""
+        types, files = meta["types"], meta["files"]
+        if not isinstance(types, dict) or not isinstance(files, dict):
+            raise ValueError("its types and files are not tables")
+        # an unknown name or a malformed entry is dropped (that function then runs on the JIT)
+        table = {k: _tuples(v) for k, v in types.items() if k in EXPORTS and isinstance(v, list)}
+        return stamp_of(src), table, ""
     except Exception as exc:  # noqa: BLE001 — a damaged stamp file means: use the JIT
         return -1, {}, f"the ahead-of-time kernel's stamp file cannot be read ({type(exc).__name__}: {exc})"
 

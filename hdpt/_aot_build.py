@@ -14,6 +14,7 @@ argument fingerprints; ``hdpt._aot`` uses the extension only where all three mat
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import os
@@ -144,7 +145,8 @@ def build(folder: str | Path, jobs: int | None = None) -> list[Path]:
             old.unlink()
         for p in built:
             shutil.copy2(p, folder / p.name)
-        meta = {"source_hash": src, "numpy": np.__version__, "numba": numba.__version__, "types": fps}
+        files = {p.name.split(".")[0]: [p.stat().st_size, hashlib.sha256(p.read_bytes()).hexdigest()] for p in built}
+        meta = {"source_hash": src, "numpy": np.__version__, "numba": numba.__version__, "types": fps, "files": files}
         (folder / _aot.STAMP_FILE.name).write_text(json.dumps(meta, indent=1) + "\n")  # last: the extensions are in place
         return [folder / p.name for p in built]
     finally:

@@ -28,7 +28,8 @@ import threading
 from pathlib import Path
 
 _PKG = Path(__file__).resolve().parent
-_COMPILED = ["_jit.py", "model", "sim", "io/encode.py", "io/decode.py"]
+# every source whose code or constants the compiled functions hold (tests/unit/test_tooling.py checks the imports)
+_COMPILED = ["_jit.py", "units.py", "model", "sim", "io/encode.py", "io/decode.py"]
 
 
 def source_hash() -> str:

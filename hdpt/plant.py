@@ -236,10 +236,12 @@ class Plant:
         if n is not None:
             self.s[S.req_gear] = int(n) - 1 if 1 <= n <= self.compiled.gear_count else self.s[S.gear]
 
-    def step(self, req: Requests | None = None, n_ticks: int = 1) -> None:
+    def step(self, req: Requests | None = None, n_ticks: int | np.integer = 1) -> None:
         """Run ``n_ticks`` control ticks with ``req`` (or the latched requests) held."""
         if self.fault is not None:
             raise UsageError(f"the plant stopped with a fault and cannot go on: {self.fault}")
+        if isinstance(n_ticks, np.integer):
+            n_ticks = int(n_ticks)
         if not isinstance(n_ticks, int) or isinstance(n_ticks, bool) or n_ticks < 1:
             raise UsageError(f"n_ticks must be a whole number of at least 1, not {n_ticks!r}")
         if req is not None:
@@ -336,12 +338,19 @@ class ReferenceController:
         self.c[CTL.int_governor] = gov0 if int_governor_nm is None else float(int_governor_nm)
 
     def update_array(self, m: np.ndarray) -> tuple[float, float, int]:
-        """(T_request, T_governor, gear 1-based) from the ``M`` array."""
+        """(T_request, T_governor, gear 1-based) from the ``M`` array (``len(M)`` numbers)."""
+        if type(m) is not np.ndarray or m.dtype != np.float64 or m.shape != (len(M),) or not m.flags.c_contiguous:
+            try:
+                m = np.ascontiguousarray(m, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise UsageError(f"a measurement must be {len(M)} numbers (the M layout), not {type(m).__name__}") from None
+            if m.shape != (len(M),):
+                raise UsageError(f"a measurement must be {len(M)} numbers (the M layout), not an array of shape {m.shape}")
         t_cmd, t_gov, gear = _aot.call(controller_step, self.P, self.c, m, self.tick_s)
         return float(t_cmd), float(t_gov), int(gear)
 
     def update(self, meas: Measurement | np.ndarray) -> Requests:
-        m = meas if isinstance(meas, np.ndarray) else meas.to_array()
+        m = meas.to_array() if isinstance(meas, Measurement) else meas
         t_cmd, t_gov, gear = self.update_array(m)
         return Requests(trq_engine_nm=t_cmd, gear=gear, trq_governor_nm=t_gov)
 

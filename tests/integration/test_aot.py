@@ -196,3 +196,79 @@ def test_the_cli_says_once_on_a_terminal_that_the_jit_is_compiling(monkeypatch, 
         cli._say_compiling("no ahead-of-time kernel is installed")
         out = capsys.readouterr().out
         assert ("compiling the kernel with numba's JIT" in out) == says, (tty, cold, out)
+
+
+def test_every_source_the_compiled_code_imports_is_in_the_hash_that_retires_a_build():
+    """An edit to a module whose constants the kernel holds (hdpt.units) must retire the extension and
+    the JIT cache: every module a compiled function's module imports, transitively, is hashed."""
+    import ast
+
+    from hdpt import _jit_cache
+
+    pkg = _jit_cache._PKG
+    covered = {f.resolve() for e in _jit_cache._COMPILED for f in ((pkg / e).rglob("*.py") if (pkg / e).is_dir() else [pkg / e])}
+    runtime_only = {"hdpt._aot", "hdpt._jit_cache"}  # called around the compiled code, never compiled into it
+    todo = [f for f in sorted(covered) if any(d in f.read_text() for d in ("@inlined", "@compiled", "@released"))]
+    assert len(todo) >= 10, todo
+    seen = set()
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [f"hdpt.{a.name}" for a in node.names] if node.module == "hdpt" else [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                if not name.startswith("hdpt.") or name in runtime_only or name == "hdpt.__version__":
+                    continue
+                target = pkg.parent.joinpath(*name.split("."))
+                target = (target / "__init__.py" if target.is_dir() else target.with_suffix(".py")).resolve()
+                assert target in covered, f"{f.name} imports {name}, which the source hash does not cover"
+                todo.append(target)
+
+
+def test_a_malformed_stamp_or_a_damaged_extension_file_means_the_jit(tmp_path, monkeypatch):
+    """No traceback and no dlopen of a file that is not the one built: the JIT serves instead."""
+    stamp = tmp_path / "_native.json"
+    monkeypatch.setattr(_aot, "STAMP_FILE", stamp)
+    monkeypatch.setattr(_aot, "_PKG", tmp_path)
+    monkeypatch.setattr(_aot, "source_hash", lambda: "ab" * 8)
+    monkeypatch.setenv("HDPT_JIT", "")
+    good = [["a", "<f8", 1, True, True, True]]
+    for types in (5, [1], {"run_segment": 5, "bogus": []}, {"run_segment": 1.5}):
+        stamp.write_text(json.dumps({"source_hash": "ab" * 8, "numpy": np.__version__, "types": types, "files": {}}))
+        nat = _aot._Native()
+        monkeypatch.setattr(_aot, "_NATIVE", nat)
+        assert _aot.native("run_segment", (np.zeros(3),)) is None  # no exception
+    lib = tmp_path / "_native_kernel.cpython-311-x86_64-linux-gnu.so"
+    lib.write_bytes(b"\x7fELF truncated")
+    files = {"_native_kernel": [999, "0" * 64]}
+    stamp.write_text(json.dumps({"source_hash": "ab" * 8, "numpy": np.__version__, "types": {"run_segment": good}, "files": files}))
+    nat = _aot._Native()
+    monkeypatch.setattr(_aot, "_NATIVE", nat)
+    monkeypatch.setattr(_aot.importlib, "import_module", lambda name: pytest.fail(f"{name} was loaded"))
+    assert _aot.native("run_segment", (np.zeros(3),)) is None
+    assert "not the file that was built" in _aot.status()
+    for value, jit in (("1", True), ("yes", True), ("0", False), ("false", False), (" ", False)):
+        monkeypatch.setenv("HDPT_JIT", value)
+        assert (_aot._load_stamp()[2] == "HDPT_JIT is set") == jit, value
+
+
+def test_the_reference_controller_refuses_a_measurement_of_the_wrong_length_and_converts_other_dtypes():
+    from hdpt.errors import UsageError
+    from hdpt.plant import Plant, ReferenceController
+
+    p = Plant.from_files(VEHICLE, cycle="nycc")
+    m = p.measure_array().copy()
+    want = ReferenceController(p).update_array(m)  # a fresh controller each time: the same state
+    for other in (m.astype(">f8"), m[::-1].copy()[::-1], np.repeat(m, 2)[::2], list(m)):
+        assert ReferenceController(p).update_array(other) == want
+    c = ReferenceController(p)
+    for bad in (np.zeros(2), m[None, :], "abc", None):
+        with pytest.raises(UsageError):
+            c.update_array(bad)
