@@ -196,35 +196,68 @@ def _raw_json(t_s: float, msg: can.Message, name: str) -> dict:
     }
 
 
+def _raw_text(t_s: float, msg: can.Message, name: str) -> str:
+    """``_raw_json`` as JSON text, formatted directly (a few frames every 10 ms: json.dumps of the dict took
+    five times as long). ``name`` is a DBC message name or empty, so it needs no escaping."""
+    aid = int(msg.arbitration_id)
+    if msg.is_extended_id:
+        j = J.parse_can_id(aid)
+        ext, pgn, sa = "true", j.pgn, j.sa
+    else:
+        ext, pgn, sa = "false", 0, 0
+    data = bytes(msg.data).hex()
+    return f'{{"t_s":{round(t_s, 6)!r},"id":{aid},"extended":{ext},"dlc":{int(msg.dlc)},"data":"{data}","name":"{name}","pgn":{pgn},"sa":{sa}}}'
+
+
+def _values_text(t_s: float, values: dict[str, float | None]) -> str:
+    """The decoded-signals message as JSON text: ``t_s`` and every finite value (DBC signal names need no escaping)."""
+    parts = [f'"t_s":{round(t_s, 6)!r}']
+    parts += [f'"{k}":{float(v)!r}' for k, v in values.items() if v is not None and math.isfinite(v)]
+    return "{" + ",".join(parts) + "}"
+
+
+_JSON = json.JSONEncoder(separators=(",", ":")).encode  # one encoder for every record (json.dumps builds one per call)
+
+
 class CanLog:
     """Buffers the CAN and real-time messages of a run and hands them to the run log (and live view) in time order."""
 
     def __init__(self, log: RunLog | None, live: Any | None = None):
         self.log = log
         self.live = live
-        self.pending: list[tuple[float, str, dict]] = []
+        self.pending: list[tuple[float, int, str]] = []
         self.ids: dict[str, int] = {}  # channels are added to the log when first used
         self.schemas = can_topics()
 
+    def _queue(self, t_s: float, topic: str, text: str) -> None:
+        ch = self.ids.get(topic)
+        if ch is None:
+            assert self.log is not None
+            ch = self.ids[topic] = self.log.add_channel(topic, self.schemas[topic])
+        self.pending.append((t_s, ch, text))
+
     def add(self, t_s: float, topic: str, message: dict) -> None:
         if self.log is not None:
-            if topic not in self.ids:
-                self.ids[topic] = self.log.add_channel(topic, self.schemas[topic])
-            self.pending.append((t_s, topic, message))
+            self._queue(t_s, topic, _JSON(message))
         if self.live is not None:
             self.live.publish(topic, message, _ns(t_s))
 
     def frame(self, t_s: float, direction: str, msg: can.Message, decoded: dict[str, float | None] | None, name: str) -> None:
-        if self.log is None and self.live is None:
+        if self.live is not None:  # the live view takes dicts: build them, and log those
+            self.add(t_s, f"/can/{direction}", _raw_json(t_s, msg, name))
+            if decoded is not None and name:
+                body: dict[str, Any] = {"t_s": round(t_s, 6)}
+                body.update({k: float(v) for k, v in decoded.items() if v is not None and math.isfinite(v)})
+                self.add(t_s, f"/can/{direction}/{name}", body)
             return
-        self.add(t_s, f"/can/{direction}", _raw_json(t_s, msg, name))
+        if self.log is None:
+            return
+        self._queue(t_s, f"/can/{direction}", _raw_text(t_s, msg, name))
         if decoded is not None and name:
-            body: dict[str, Any] = {"t_s": round(t_s, 6)}
-            body.update({k: v for k, v in decoded.items() if v is not None and math.isfinite(v)})
-            self.add(t_s, f"/can/{direction}/{name}", body)
+            self._queue(t_s, f"/can/{direction}/{name}", _values_text(t_s, decoded))
 
     def take(self) -> list[tuple[float, int, bytes]]:
-        out = [(t, self.ids[topic], json.dumps(m, separators=(",", ":")).encode()) for t, topic, m in self.pending]
+        out = [(t, ch, text.encode()) for t, ch, text in self.pending]
         self.pending = []
         return out
 

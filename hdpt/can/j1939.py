@@ -195,6 +195,7 @@ def make_can_id(priority: int, pgn: int, sa: int, da: int | None = None) -> int:
     return ((priority & 0x7) << 26) | (pgn << 8) | (sa & 0xFF)
 
 
+@functools.lru_cache(maxsize=4096)  # a bus carries a few dozen identifiers; a hostile one cannot grow this
 def parse_can_id(can_id: int) -> J1939Id:
     """Split a 29-bit identifier into priority, PGN (PS cleared for PDU1), source and destination address."""
     pgn = (can_id >> 8) & 0x3FFFF
@@ -282,7 +283,11 @@ class Decoded:
     @property
     def signals(self) -> dict[str, float | None]:
         """Every signal in J1939 units, None where not valid (computed when asked: the loops need only the views)."""
-        return {s.name: (_scaled(s, self.raw[s.name]) if raw_state(s, self.raw[s.name]) == "ok" else None) for s in _message(self.name).signals}
+        out: dict[str, float | None] = {}
+        for sp in _specs(self.name):
+            r = self.raw[sp.name]
+            out[sp.name] = r * sp.scale + sp.offset if sp.state(r) == "ok" else None
+        return out
 
 
 # ----------------------------------------------------------------------------- the field tables
@@ -357,66 +362,107 @@ def _all_ones(sig: Signal) -> int:
     return (1 << sig.length) - 1
 
 
+# validity rules of raw values (J1939DA), one per signal, chosen once (``_spec``)
+_R_FRAC, _R_COUNTER, _R_ALL, _R_ADDR, _R_NA_ONLY, _R_2, _R_4, _R_8, _R_16, _R_OTHER = range(10)
+
+
+class _Spec:
+    """What the codec needs of one DBC signal, read from cantools once: the receiver classifies and scales every
+    field of every frame, 10 ms after 10 ms, so nothing here looks a signal up or converts its attributes again."""
+
+    __slots__ = ("enc_hi", "enc_lo", "hi", "lo", "mask", "name", "offset", "raw_hi", "raw_lo", "rule", "scale", "start")
+
+    def __init__(self, sig: Signal) -> None:
+        name, n = sig.name, sig.length
+        self.name, self.start, self.mask = name, sig.start, (1 << n) - 1
+        self.scale, self.offset = float(sig.scale), float(sig.offset)
+        self.lo = -math.inf if sig.minimum is None else float(sig.minimum)  # the range, J1939 units
+        self.hi = math.inf if sig.maximum is None else float(sig.maximum)
+        if name in _FRACTIONAL:
+            self.rule = _R_FRAC
+        elif name == "MessageCounter":
+            self.rule = _R_COUNTER
+        elif name in _ALL_STATES_VALID:
+            self.rule = _R_ALL
+        elif name in _ADDRESSES:
+            self.rule = _R_ADDR
+        elif name in _NOT_AVAILABLE_ONLY:
+            self.rule = _R_NA_ONLY
+        else:
+            self.rule = {2: _R_2, 4: _R_4, 8: _R_8, 16: _R_16}.get(n, _R_OTHER)
+        # the encoder's clamp: the range, or the raw span where the DBC gives none
+        self.enc_lo = float(sig.minimum) if sig.minimum is not None else self.offset
+        self.enc_hi = float(sig.maximum) if sig.maximum is not None else self.mask * self.scale + self.offset
+        self.raw_lo = math.ceil((self.enc_lo - self.offset) / self.scale - 1e-9)
+        self.raw_hi = math.floor((self.enc_hi - self.offset) / self.scale + 1e-9)
+
+    def state(self, raw: int) -> str:
+        """``ok``, ``not_available``, ``error_value`` or ``out_of_range`` (see :func:`raw_state`)."""
+        rule = self.rule
+        if rule == _R_FRAC:
+            return "not_available" if raw & 0x8 else "ok"
+        if rule == _R_COUNTER:
+            return "not_available" if raw == 0xF else ("out_of_range" if raw > 7 else "ok")
+        if rule == _R_8:
+            if raw > 0xFA:
+                return "not_available" if raw == 0xFF else "error_value" if raw == 0xFE else "out_of_range"
+        elif rule == _R_16:
+            hi = raw >> 8
+            if hi > 0xFA:
+                return "not_available" if hi == 0xFF else "error_value" if hi == 0xFE else "out_of_range"
+        elif rule == _R_2 or rule == _R_4:
+            if raw >= self.mask - 1:
+                return "not_available" if raw == self.mask else "error_value"
+        elif rule == _R_ADDR:
+            if raw >= 0xFE:
+                return "not_available" if raw == 0xFF else "error_value"
+        elif rule == _R_NA_ONLY or rule == _R_OTHER:
+            if raw == self.mask:
+                return "not_available"
+        x = raw * self.scale + self.offset
+        if not self.lo - 1e-9 <= x <= self.hi + 1e-9:
+            return "out_of_range"
+        return "ok"
+
+    def raw_of(self, value: float) -> int:
+        """The raw value nearest to ``value`` after clamping it into the signal's range (half rounds up)."""
+        v = min(max(value, self.enc_lo), self.enc_hi)
+        raw = math.floor((v - self.offset) / self.scale + 0.5)
+        return min(max(raw, self.raw_lo), self.raw_hi)
+
+
+@functools.cache
+def _spec_of(sig: Signal) -> _Spec:
+    return _Spec(sig)
+
+
+@functools.cache
+def _spec(message: str, signal: str) -> _Spec:
+    return _spec_of(_message(message).get_signal_by_name(signal))
+
+
+@functools.cache
+def _specs(message: str) -> tuple[_Spec, ...]:
+    return tuple(_spec_of(sig) for sig in _message(message).signals)
+
+
 def raw_state(sig: Signal, raw: int) -> str:
     """Classify a raw value by J1939's reserved ranges and the signal's range: ``ok``, ``not_available``,
-    ``error_value`` or ``out_of_range``."""
-    name, n = sig.name, sig.length
-    if name in _FRACTIONAL:
-        return "not_available" if raw & 0x8 else "ok"
-    if name == "MessageCounter":
-        return "not_available" if raw == 0xF else ("out_of_range" if raw > 7 else "ok")
-    if name in _ALL_STATES_VALID:
-        state = "ok"
-    elif name in _ADDRESSES:
-        state = {0xFE: "error_value", 0xFF: "not_available"}.get(raw, "ok")
-    elif name in _NOT_AVAILABLE_ONLY:
-        state = "not_available" if raw == _all_ones(sig) else "ok"
-    elif n == 2:
-        state = {2: "error_value", 3: "not_available"}.get(raw, "ok")
-    elif n == 4:
-        state = {0xE: "error_value", 0xF: "not_available"}.get(raw, "ok")
-    elif n == 8:
-        state = "not_available" if raw == 0xFF else "error_value" if raw == 0xFE else "out_of_range" if raw > 0xFA else "ok"
-    elif n == 16:
-        hi = raw >> 8
-        state = "not_available" if hi == 0xFF else "error_value" if hi == 0xFE else "out_of_range" if hi > 0xFA else "ok"
-    else:
-        state = "not_available" if raw == _all_ones(sig) else "ok"
-    if state == "ok" and not _in_range(sig, _scaled(sig, raw)):
-        state = "out_of_range"
-    return state
+    ``error_value`` or ``out_of_range``. The fractional torque modifiers are not available with their MSB set;
+    the TSC1 counter is valid 0-7; the override and rate fields have no reserved values; source addresses are
+    valid 0-253 (254 error, 255 not available); 4-bit states without an error code (torque mode, checksum) are
+    not available at 1111b; otherwise by length: 2 bits 10b error / 11b not available, 4 bits 1110b / 1111b,
+    8 bits 0xFB-0xFD reserved / 0xFE / 0xFF, 16 bits the same in the high byte, others all ones not available."""
+    return _spec_of(sig).state(raw)
 
 
 def _scaled(sig: Signal, raw: int) -> float:
     return float(raw * sig.scale + sig.offset)
 
 
-@functools.cache
-def _signal(message: str, signal: str) -> Signal:
-    return _message(message).get_signal_by_name(signal)
-
-
-def _in_range(sig: Signal, value: float, tol: float = 1e-9) -> bool:
-    lo = -math.inf if sig.minimum is None else float(sig.minimum)
-    hi = math.inf if sig.maximum is None else float(sig.maximum)
-    return lo - tol <= value <= hi + tol
-
-
 def _raw_of(sig: Signal, value: float) -> int:
     """The raw value nearest to ``value`` after clamping it into the signal's range (half rounds up)."""
-    lo, hi, offset, scale, raw_lo, raw_hi = _raw_limits(sig)
-    v = min(max(value, lo), hi)
-    raw = math.floor((v - offset) / scale + 0.5)
-    return min(max(raw, raw_lo), raw_hi)
-
-
-@functools.cache
-def _raw_limits(sig: Signal) -> tuple[float, float, float, float, int, int]:
-    """(lo, hi, offset, scale, lowest raw, highest raw) of a signal, computed once (the encoder runs every 10 ms)."""
-    lo = float(sig.minimum) if sig.minimum is not None else _scaled(sig, 0)
-    hi = float(sig.maximum) if sig.maximum is not None else _scaled(sig, _all_ones(sig))
-    offset, scale = float(sig.offset), float(sig.scale)
-    return lo, hi, offset, scale, math.ceil((lo - offset) / scale - 1e-9), math.floor((hi - offset) / scale + 1e-9)
+    return _spec_of(sig).raw_of(value)
 
 
 @functools.cache
@@ -437,15 +483,20 @@ def _start_raw(name: str) -> dict[str, int]:
     return {s.name: _all_ones(s) for s in _message(name).signals} | _CONSTANT_RAW.get(name, {})
 
 
-def pack(name: str, raw: dict[str, int]) -> bytes:
-    """The 8 data bytes of message ``name`` from raw signal values (missing signals: all ones)."""
-    word = 0
-    for sig, start, mask in _layout(name):
-        word |= (raw.get(sig, mask) & mask) << start
+@functools.cache
+def _padding(name: str) -> int:
+    """The bits of message ``name`` no signal covers (J1939 sends them as ones)."""
     used = 0
     for _, start, mask in _layout(name):
         used |= mask << start
-    word |= ~used & 0xFFFF_FFFF_FFFF_FFFF  # bits no signal covers: ones (J1939 padding)
+    return ~used & 0xFFFF_FFFF_FFFF_FFFF
+
+
+def pack(name: str, raw: dict[str, int]) -> bytes:
+    """The 8 data bytes of message ``name`` from raw signal values (missing signals: all ones)."""
+    word = _padding(name)
+    for sig, start, mask in _layout(name):
+        word |= (raw.get(sig, mask) & mask) << start
     return word.to_bytes(8, "little")
 
 
@@ -539,7 +590,7 @@ class J1939:
         """One message ``name`` from the SI values, timestamp ``t_s``. For TSC1 this advances the message counter."""
         raw = dict(_start_raw(name))
         for f in _FIELDS_OF[name]:
-            raw |= self._encode_field(f, getattr(values, f.name))
+            self._encode_into(raw, f, getattr(values, f.name))
         can_id = self._ids[name]
         if name == "TSC1":
             counter = self._tsc1_counter_tx
@@ -556,25 +607,25 @@ class J1939:
         return round(t_s / TICK_S) % period_ticks == 0
 
     def _encode_field(self, f: _Field, value: float | int | bool | None) -> dict[str, int]:
-        msg = _message(f.message)
-        sig = msg.get_signal_by_name(f.signal)
-        x = None if value is None else self._to_j1939(f.kind, value)
         out: dict[str, int] = {}
-        if x is None or not math.isfinite(x):
-            out[f.signal] = _all_ones(sig)
-            if f.frac is not None:
-                out[f.frac] = _all_ones(msg.get_signal_by_name(f.frac))
-            return out
-        if f.frac is None:
-            out[f.signal] = _raw_of(sig, x)
-            return out
-        fine = msg.get_signal_by_name(f.frac)
-        steps = round(float(sig.scale) / float(fine.scale))  # 8 fractional steps per bit of the main signal
-        lo = -math.inf if sig.minimum is None else float(sig.minimum)
-        hi = math.inf if sig.maximum is None else float(sig.maximum)
-        q = math.floor((min(max(x, lo), hi) - float(sig.offset)) / float(fine.scale) + 0.5)
-        out[f.signal], out[f.frac] = divmod(q, steps)
+        self._encode_into(out, f, value)
         return out
+
+    def _encode_into(self, raw: dict[str, int], f: _Field, value: float | int | bool | None) -> None:
+        sp = _spec(f.message, f.signal)
+        x = None if value is None else self._to_j1939(f.kind, value)
+        if x is None or not math.isfinite(x):
+            raw[f.signal] = sp.mask
+            if f.frac is not None:
+                raw[f.frac] = _spec(f.message, f.frac).mask
+            return
+        if f.frac is None:
+            raw[f.signal] = sp.raw_of(x)
+            return
+        fine = _spec(f.message, f.frac)
+        steps = round(sp.scale / fine.scale)  # 8 fractional steps per bit of the main signal
+        q = math.floor((min(max(x, sp.lo), sp.hi) - sp.offset) / fine.scale + 0.5)
+        raw[f.signal], raw[f.frac] = divmod(q, steps)
 
     def _to_j1939(self, kind: str, value: float | int | bool) -> float:
         v = float(value)
@@ -673,17 +724,21 @@ class J1939:
         return True
 
     def _update(self, view: dict[str, Stamped], f: _Field, raw: dict[str, int], t_s: float) -> None:
-        sig = _signal(f.message, f.signal)
-        state = raw_state(sig, raw[f.signal])
+        sp = _spec(f.message, f.signal)
+        r = raw[f.signal]
+        state = sp.state(r)
         if state != "ok":
             self.stats[state] += 1
             return
-        x = _scaled(sig, raw[f.signal])
-        if f.frac is not None and raw_state(fine := _signal(f.message, f.frac), raw[f.frac]) == "ok":
-            x += _scaled(fine, raw[f.frac])
-            if not _in_range(sig, x):
-                self.stats["out_of_range"] += 1
-                return
+        x = r * sp.scale + sp.offset
+        if f.frac is not None:
+            fine = _spec(f.message, f.frac)
+            rf = raw[f.frac]
+            if fine.state(rf) == "ok":
+                x += rf * fine.scale + fine.offset
+                if not sp.lo - 1e-9 <= x <= sp.hi + 1e-9:
+                    self.stats["out_of_range"] += 1
+                    return
         view[f.name] = Stamped(self._from_j1939(f.kind, x), t_s)
         self._stale_counted.discard(f.name)
 

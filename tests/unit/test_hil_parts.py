@@ -78,6 +78,39 @@ def test_logged_signals_leave_out_the_not_available_ones():
     assert H._decode_values("", tsc1) is None
 
 
+class _Live:
+    def __init__(self) -> None:
+        self.got: list[tuple[str, dict]] = []
+
+    def publish(self, topic: str, message: dict, t_ns: int) -> None:
+        self.got.append((topic, message))
+
+
+class _Channels:
+    def add_channel(self, topic: str, schema: dict) -> int:
+        return len(topic)
+
+
+@pytest.mark.parametrize("extended", [True, False])
+def test_the_log_text_of_a_frame_is_the_json_the_live_view_gets(extended):
+    """CanLog formats frames as JSON text directly (no live view) and builds dicts for the live view: the same messages."""
+    codec = J.J1939(1574.0)
+    msgs = [codec.frame("TSC1", J.Requests(100.0, 2), 0.0), codec.frame("EEC1", J.PlantSignals(*([1.0] * 19)), 0.0)]
+    if not extended:
+        msgs.append(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01\x02"))
+    texts, live = H.CanLog(_Channels()), H.CanLog(None, _Live())  # type: ignore[arg-type]
+    for t_s, msg in zip((0.1 + 0.2, 1e-7, 12345.678901234), msgs):
+        name = H._name_of(msg) if msg.is_extended_id else ""
+        values = H._decode_values(name, msg)
+        if values is not None:
+            values["NotFinite"] = float("inf")  # left out both ways
+        texts.frame(t_s, "tx", msg, values, name)
+        live.frame(t_s, "tx", msg, values, name)
+    logged = [json.loads(data) for _, _, data in texts.take()]
+    assert logged == [m for _, m in live.live.got] and len(logged) == 2 * 2 + (0 if extended else 1)
+    assert all("NotFinite" not in m for m in logged) and logged[0]["t_s"] == 0.3
+
+
 def test_bad_bus_and_options_are_usage_errors():
     from hdpt.errors import UsageError
 
