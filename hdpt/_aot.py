@@ -209,6 +209,29 @@ def native(name: str, args: tuple) -> Any:
     return _NATIVE.function(name) if _NATIVE.serves(name, args) else None
 
 
+class Site:
+    """``call(fn, ...)`` for a call site that passes the same objects at the ``fixed`` positions every time and,
+    at the others, values whose types the site guarantees (a fresh ``np.empty`` of one dtype and rank, a Python
+    int): whether the extension serves the arguments is decided once per set of fixed objects, not at every call.
+    hdpt.plant's ticks call the kernel three times every 10 ms; checking the arguments took 7 µs a call."""
+
+    def __init__(self, fn: Any, fixed: tuple[int, ...]) -> None:
+        self.fn = fn
+        self.fixed = fixed
+        self.objects: tuple | None = None
+        self.native: Any = None
+
+    def __call__(self, *args: Any) -> Any:
+        objects = self.objects
+        if objects is None or any(args[i] is not o for i, o in zip(self.fixed, objects)):
+            self.native = native(self.fn.__name__, args)
+            self.objects = tuple(args[i] for i in self.fixed)
+        if self.native is not None:
+            CALLS["native"] += 1
+            return self.native(*args)
+        return call(self.fn, *args)
+
+
 def call(fn: Any, *args: Any) -> Any:
     """``fn(*args)``: by the ahead-of-time kernel where it serves these arguments, else by numba's JIT."""
     f = native(fn.__name__, args)

@@ -173,6 +173,9 @@ class Plant:
         self._ev_done = 0
         self.flush_steps = max(1, int(round(flush_s / self.P.dt_s))) if math.isfinite(flush_s) else 1 << 62  # rows and events this often
         self._flushed_k = 0
+        # the kernel's entry points with the plant's own arrays (log: a fresh float64 block; k: Python ints)
+        self._measure = _aot.Site(K.plant_measure, fixed=(0, 1, 2, 3, 4, 5))
+        self._run_segment = _aot.Site(K.run_segment, fixed=(0, 1, 2, 3, 7, 8))
 
     @classmethod
     def from_files(
@@ -213,7 +216,7 @@ class Plant:
 
     def measure_array(self) -> np.ndarray:
         """The measurement as the ``M`` array (no objects: for loops that must be fast)."""
-        _aot.call(K.plant_measure, self.P, self.x, self.s, self.acc, self.w, self.m, self.k)
+        self._measure(self.P, self.x, self.s, self.acc, self.w, self.m, self.k)
         return self.m
 
     def measure(self) -> Measurement:
@@ -251,7 +254,7 @@ class Plant:
         k0 = self.k
         k1 = min(k0 + n_ticks * self.tick_steps, self.compiled.n_steps)
         log = np.empty((n_log_rows(k0, k1, self.P.log_every), self.ncols))
-        status = _aot.call(K.run_segment, self.P, self.x, self.s, self.acc, k0, k1, log, self.ev, self.w)
+        status = self._run_segment(self.P, self.x, self.s, self.acc, k0, k1, log, self.ev, self.w)
         if status != K.OK:
             kf = int(self.s[S.fault_step])
             self._deliver(log[: n_log_rows(k0, kf + 1, self.P.log_every)], force=True)
@@ -336,6 +339,7 @@ class ReferenceController:
             raise UsageError(f"the controller's tick {self.tick_s:g} s must lie in (0, 1] s")
         self.c = np.zeros(len(CTL))
         self.c[CTL.int_governor] = gov0 if int_governor_nm is None else float(int_governor_nm)
+        self._step = _aot.Site(controller_step, fixed=(0, 1, 2))  # checked again for another measurement array
 
     def update_array(self, m: np.ndarray) -> tuple[float, float, int]:
         """(T_request, T_governor, gear 1-based) from the ``M`` array (``len(M)`` numbers)."""
@@ -346,7 +350,7 @@ class ReferenceController:
                 raise UsageError(f"a measurement must be {len(M)} numbers (the M layout), not {type(m).__name__}") from None
             if m.shape != (len(M),):
                 raise UsageError(f"a measurement must be {len(M)} numbers (the M layout), not an array of shape {m.shape}")
-        t_cmd, t_gov, gear = _aot.call(controller_step, self.P, self.c, m, self.tick_s)
+        t_cmd, t_gov, gear = self._step(self.P, self.c, m, self.tick_s)
         return float(t_cmd), float(t_gov), int(gear)
 
     def update(self, meas: Measurement | np.ndarray) -> Requests:

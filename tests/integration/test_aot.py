@@ -146,6 +146,24 @@ def test_arguments_of_other_types_or_other_sources_go_to_the_jit(monkeypatch):
     assert _aot.native("torques", (np.zeros(2), 1)) is None
 
 
+def test_a_call_site_checks_its_fixed_objects_once_and_again_when_one_is_replaced(monkeypatch):
+    """``Site`` asks ``native`` once per set of fixed objects: not at every call, and again for a new object."""
+    asked: list[tuple] = []
+
+    def native(name, args):
+        asked.append(args)
+        return (lambda *a: ("native", a[1].dtype.str)) if args[1].dtype == np.float64 else None
+
+    monkeypatch.setattr(_aot, "native", native)
+    monkeypatch.setattr(_aot, "call", lambda fn, *a: ("jit", a[1].dtype.str))
+    site = _aot.Site(lambda P, x, k: None, fixed=(0, 1))
+    P, x = (np.zeros(2),), np.zeros(3)
+    assert [site(P, x, k) for k in range(5)] == [("native", "<f8")] * 5 and len(asked) == 1
+    x32 = x.astype(np.float32)  # a replaced array (plant.x = ...): checked again, and its calls go to the JIT
+    assert site(P, x32, 0) == ("jit", "<f4") and site(P, x32, 1) == ("jit", "<f4") and len(asked) == 2
+    assert site((np.zeros(2),), x32, 0) == ("jit", "<f4") and len(asked) == 3  # another parameter tuple too
+
+
 _LAZY = """
 import json, sys
 import hdpt.sim.kernel as K, hdpt.model.driver as D
