@@ -123,17 +123,23 @@ class FastWriter(Writer):
             cb.message_start_time = t0
         cb.message_end_time = max(cb.message_end_time, t1)
         cb.num_messages += n
-        for cid in np.unique(channel_ids).tolist():
-            sel = channel_ids == cid
-            stats.channel_message_counts[cid] += int(sel.sum())
+        # the message index entries, channel by channel (one sort and one table; each channel's rows a slice of it)
+        order = np.argsort(channel_ids, kind="stable")
+        by_channel = channel_ids[order]
+        entries = np.empty((n, 2), np.uint64)
+        entries[:, 0] = times_ns[order]
+        entries[:, 1] = offsets[order] + base
+        cids, starts, counts = np.unique(by_channel, return_index=True, return_counts=True)
+        for cid, i0, count in zip(cids.tolist(), starts.tolist(), counts.tolist()):
+            stats.channel_message_counts[cid] += count
             idx = cb.message_indices.get(cid)
             if idx is None:
                 idx = cb.message_indices[cid] = _BlockMessageIndex(cid)
-            entries = np.stack([times_ns[sel].astype(np.uint64), (offsets[sel] + base).astype(np.uint64)], axis=1)
+            block_entries = entries[i0 : i0 + count]
             if isinstance(idx, _BlockMessageIndex):
-                idx.blocks.append(entries)
+                idx.blocks.append(block_entries)
             else:  # the library's own index, begun by add_message in this chunk
-                idx.records.extend((int(a), int(b)) for a, b in entries.tolist())
+                idx.records.extend((int(a), int(b)) for a, b in block_entries.tolist())
         self._Writer__maybe_finalize_chunk()
 
 
@@ -305,41 +311,62 @@ class RunLog:
 
     def _write_merged(self, rows: np.ndarray, events: Sequence[tuple[float, int, str, str]], messages: Sequence[tuple[float, int, bytes]]) -> None:
         """Rows, events and messages as one block of records in time order (one encode call for the rows,
-        however many messages fall among them: ``hdpt hil`` logs several CAN frames per row)."""
-        recs: list[tuple[int, int, int, bytes]] = []  # (log time, 0 = before rows at the same time / 1 = row, channel, record)
+        however many messages fall among them: ``hdpt hil`` logs several CAN frames per row, every 10 ms)."""
+        # events and messages first, each channel's log times kept monotonic
+        ns_of: list[int] = []
+        cid_of: list[int] = []
+        data_of: list[bytes] = []
+        last = self._channel_ns
+        start_ns = self.start_ns
         for t_s, level, text, name in events:
             ns = self._ns(t_s)
             msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": text, "name": name, "file": "", "line": 0}
-            recs.append((ns, 0, self.events_channel, json.dumps(msg).encode()))
-        recs += [(self._ns(t_s), 0, cid, data) for t_s, cid, data in messages]
-        parts: list[tuple[int, int, int, bytes]] = []
-        for ns, order, cid, data in recs:
-            ns = max(ns, self._channel_ns.get(cid, 0))
-            self._channel_ns[cid] = ns
-            parts.append((ns, order, cid, data))
+            ns = max(ns, last.get(self.events_channel, 0))
+            last[self.events_channel] = ns
+            ns_of.append(ns)
+            cid_of.append(self.events_channel)
+            data_of.append(json.dumps(msg).encode())
+        for t_s, cid, data in messages:
+            ns = max(start_ns + int(round(t_s * 1e9)), last.get(cid, 0))
+            last[cid] = ns
+            ns_of.append(ns)
+            cid_of.append(cid)
+            data_of.append(data)
+        n_msg = len(ns_of)
         if rows.shape[0]:
             block, offsets, times, cids = self._encode_batch(np.ascontiguousarray(rows), self.seq)
             self.seq += rows.shape[0]
-            ends = np.append(offsets[1:], len(block)).tolist()
-            for off, end, ns, cid in zip(offsets.tolist(), ends, times.tolist(), cids.tolist()):
-                parts.append((ns, 1, -1 - cid, block[off:end]))  # a whole record already
-        parts.sort(key=lambda p: (p[0], p[1]))
-        out = bytearray()
-        offs, tms, chs = [], [], []
-        for ns, _, cid, data in parts:
-            offs.append(len(out))
-            tms.append(ns)
-            if cid < 0:  # an encoded row record
-                chs.append(-1 - cid)
-                out += data
-            else:
+        else:
+            block, offsets, times, cids = b"", np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if n_msg + len(offsets) == 0:
+            return
+        # one stable sort: by time, messages before the rows of the same time, each kind in its given order
+        all_ns = np.concatenate([np.array(ns_of, np.int64), times])
+        order = np.lexsort((np.repeat(np.array([0, 1], np.int8), [n_msg, len(offsets)]), all_ns))
+        ends = np.append(offsets[1:], len(block)).tolist()
+        row_off, row_cid = offsets.tolist(), cids.tolist()
+        view = memoryview(block)
+        pack = _MESSAGE_HEADER.pack
+        pieces: list[bytes | memoryview] = []
+        offs, chs = [], []
+        at = 0
+        for i in order.tolist():
+            offs.append(at)
+            if i >= n_msg:  # an encoded row record, whole
+                j = i - n_msg
+                pieces.append(view[row_off[j] : ends[j]])
+                chs.append(row_cid[j])
+                at += ends[j] - row_off[j]
+            else:  # a message: its record header (the sequence number in the final order), then its data
+                data, cid, ns = data_of[i], cid_of[i], ns_of[i]
+                pieces.append(pack(0x05, 22 + len(data), cid, self.seq, ns, ns))
+                pieces.append(data)
                 chs.append(cid)
-                out += _MESSAGE_HEADER.pack(0x05, 22 + len(data), cid, self.seq, ns, ns)
-                out += data
+                at += HEADER_BYTES + len(data)
                 self.seq += 1
-        if offs:
-            self.w.add_records(bytes(out), np.array(offs, np.int64), np.array(tms, np.int64), np.array(chs, np.int64))
-            self.last_ns = max(self.last_ns, max(tms))
+        tms = all_ns[order]
+        self.w.add_records(b"".join(pieces), np.array(offs, np.int64), tms, np.array(chs, np.int64))
+        self.last_ns = max(self.last_ns, int(tms.max()))
 
     def _encode_batch(self, rows: np.ndarray, seq0: int) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray]:
         """One batch of rows as Message records (bytes, offsets, log times, channel ids); runs without the GIL."""
