@@ -102,7 +102,7 @@ import importlib.resources
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, NamedTuple
 
 import can
 from cantools.database.can import Database, Signal
@@ -259,8 +259,7 @@ class Requests:
     spd_request_radps: float | None = None  # TSC1 SPN 898
 
 
-@dataclass(frozen=True)
-class Stamped:
+class Stamped(NamedTuple):
     """A receiver view's entry: the last valid value of a signal and the time it arrived, s."""
 
     value: float | int | bool
@@ -439,6 +438,12 @@ def _spec_of(sig: Signal) -> _Spec:
 @functools.cache
 def _spec(message: str, signal: str) -> _Spec:
     return _spec_of(_message(message).get_signal_by_name(signal))
+
+
+@functools.cache
+def _field_specs(message: str) -> tuple[tuple[_Field, _Spec, _Spec | None], ...]:
+    """The SI fields a message carries, each with its signal's spec and its fractional modifier's."""
+    return tuple((f, _spec(message, f.signal), None if f.frac is None else _spec(message, f.frac)) for f in _FIELDS_OF[message])
 
 
 @functools.cache
@@ -694,8 +699,8 @@ class J1939:
         if name == "TSC1":
             self._tsc1_period_s = TSC1_RATES_S[raw["TSC1TransmissionRate"] & 0x7]
         view = self.plant_view if name in PLANT_MESSAGES else self.request_view
-        for f in _FIELDS_OF[name]:
-            self._update(view, f, raw, t_s)
+        for f, sp, fine in _field_specs(name):
+            self._update(view, f, sp, fine, raw, t_s)
         return Decoded(name=name, pgn=j.pgn, sa=j.sa, da=j.da, t_s=t_s, raw=raw)
 
     def _ignore(self, reason: str) -> Decoded | None:
@@ -723,17 +728,15 @@ class J1939:
             return False
         return True
 
-    def _update(self, view: dict[str, Stamped], f: _Field, raw: dict[str, int], t_s: float) -> None:
-        sp = _spec(f.message, f.signal)
+    def _update(self, view: dict[str, Stamped], f: _Field, sp: _Spec, fine: _Spec | None, raw: dict[str, int], t_s: float) -> None:
         r = raw[f.signal]
         state = sp.state(r)
         if state != "ok":
             self.stats[state] += 1
             return
         x = r * sp.scale + sp.offset
-        if f.frac is not None:
-            fine = _spec(f.message, f.frac)
-            rf = raw[f.frac]
+        if fine is not None:
+            rf = raw[fine.name]
             if fine.state(rf) == "ok":
                 x += rf * fine.scale + fine.offset
                 if not sp.lo - 1e-9 <= x <= sp.hi + 1e-9:
@@ -762,11 +765,16 @@ class J1939:
 
     def _fresh(self, view: dict[str, Stamped], table: Iterable[_Field], now_s: float) -> dict[str, float | int | bool | None]:
         out: dict[str, float | int | bool | None] = {}
+        timeouts: dict[str, float] = {}
         for f in table:
             entry = view.get(f.name)
             if entry is None:
                 out[f.name] = None
-            elif now_s - entry.t_s > self.timeout_s(f.message) + 1e-9:
+                continue
+            timeout = timeouts.get(f.message)
+            if timeout is None:
+                timeout = timeouts[f.message] = self.timeout_s(f.message)
+            if now_s - entry.t_s > timeout + 1e-9:
                 out[f.name] = None
                 if f.name not in self._stale_counted:
                     self._stale_counted.add(f.name)
