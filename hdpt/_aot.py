@@ -212,20 +212,31 @@ def native(name: str, args: tuple) -> Any:
 class Site:
     """``call(fn, ...)`` for a call site that passes the same objects at the ``fixed`` positions every time and,
     at the others, values whose types the site guarantees (a fresh ``np.empty`` of one dtype and rank, a Python
-    int): whether the extension serves the arguments is decided once per set of fixed objects, not at every call.
-    hdpt.plant's ticks call the kernel three times every 10 ms; checking the arguments took 7 µs a call."""
+    int): whether the extension serves the arguments is decided once per set of fixed objects, and again when
+    one of those arrays changed what numba types it by (dtype, rank, writability, contiguity) in place.
+    hdpt.plant's ticks call the kernel three times every 10 ms; checking the arguments whole took 7 µs a call."""
 
     def __init__(self, fn: Any, fixed: tuple[int, ...]) -> None:
         self.fn = fn
         self.fixed = fixed
-        self.objects: tuple | None = None
+        self.objects: tuple = ()
+        self.states: list[tuple] = []
         self.native: Any = None
+
+    @staticmethod
+    def _states(objects: tuple) -> list[tuple]:
+        return [(a.dtype, a.ndim, a.flags.writeable, a.flags.c_contiguous) for a in objects if isinstance(a, np.ndarray)]
 
     def __call__(self, *args: Any) -> Any:
         objects = self.objects
-        if objects is None or any(args[i] is not o for i, o in zip(self.fixed, objects)):
+        if (
+            not objects
+            or any(args[i] is not o for i, o in zip(self.fixed, objects))
+            or self._states(objects) != self.states  # an array's flags or dtype changed in place
+        ):
             self.native = native(self.fn.__name__, args)
             self.objects = tuple(args[i] for i in self.fixed)
+            self.states = self._states(self.objects)
         if self.native is not None:
             CALLS["native"] += 1
             return self.native(*args)

@@ -205,15 +205,25 @@ def _raw_text(t_s: float, msg: can.Message, name: str) -> str:
         ext, pgn, sa = "true", j.pgn, j.sa
     else:
         ext, pgn, sa = "false", 0, 0
+    t = round(t_s, 6)
+    if type(t) is not float or not math.isfinite(t):  # not a finite Python float: json's own rules (and errors)
+        return _JSON(_raw_json(t_s, msg, name))
     data = bytes(msg.data).hex()
-    return f'{{"t_s":{round(t_s, 6)!r},"id":{aid},"extended":{ext},"dlc":{int(msg.dlc)},"data":"{data}","name":"{name}","pgn":{pgn},"sa":{sa}}}'
+    return f'{{"t_s":{t!r},"id":{aid},"extended":{ext},"dlc":{int(msg.dlc)},"data":"{data}","name":"{name}","pgn":{pgn},"sa":{sa}}}'
 
 
 def _values_text(t_s: float, values: dict[str, float | None]) -> str:
     """The decoded-signals message as JSON text: ``t_s`` and every finite value (DBC signal names need no escaping)."""
-    parts = [f'"t_s":{round(t_s, 6)!r}']
-    parts += [f'"{k}":{float(v)!r}' for k, v in values.items() if v is not None and math.isfinite(v)]
-    return "{" + ",".join(parts) + "}"
+    body = _values_body(t_s, values)
+    if all(type(v) is float for v in body.values()) and math.isfinite(body["t_s"]):
+        return "{" + ",".join(f'"{k}":{v!r}' for k, v in body.items()) + "}"
+    return _JSON(body)  # an int, a bool or a numpy number among them: json's own rules (and errors)
+
+
+def _values_body(t_s: float, values: dict[str, float | None]) -> dict[str, Any]:
+    body: dict[str, Any] = {"t_s": round(t_s, 6)}
+    body.update({k: v for k, v in values.items() if v is not None and math.isfinite(v)})
+    return body
 
 
 _JSON = json.JSONEncoder(separators=(",", ":")).encode  # one encoder for every record (json.dumps builds one per call)
@@ -246,9 +256,7 @@ class CanLog:
         if self.live is not None:  # the live view takes dicts: build them, and log those
             self.add(t_s, f"/can/{direction}", _raw_json(t_s, msg, name))
             if decoded is not None and name:
-                body: dict[str, Any] = {"t_s": round(t_s, 6)}
-                body.update({k: float(v) for k, v in decoded.items() if v is not None and math.isfinite(v)})
-                self.add(t_s, f"/can/{direction}/{name}", body)
+                self.add(t_s, f"/can/{direction}/{name}", _values_body(t_s, decoded))
             return
         if self.log is None:
             return

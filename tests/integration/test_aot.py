@@ -162,6 +162,12 @@ def test_a_call_site_checks_its_fixed_objects_once_and_again_when_one_is_replace
     x32 = x.astype(np.float32)  # a replaced array (plant.x = ...): checked again, and its calls go to the JIT
     assert site(P, x32, 0) == ("jit", "<f4") and site(P, x32, 1) == ("jit", "<f4") and len(asked) == 2
     assert site((np.zeros(2),), x32, 0) == ("jit", "<f4") and len(asked) == 3  # another parameter tuple too
+    site(P, x, 0)
+    assert len(asked) == 4
+    x.flags.writeable = False  # changed in place: checked again (numba types a read-only array apart)
+    site(P, x, 0)
+    site(P, x, 0)
+    assert len(asked) == 5 and asked[-1][1] is x
 
 
 _LAZY = """

@@ -111,6 +111,18 @@ def test_the_log_text_of_a_frame_is_the_json_the_live_view_gets(extended):
     assert all("NotFinite" not in m for m in logged) and logged[0]["t_s"] == 0.3
 
 
+@pytest.mark.parametrize("t_s", [np.float64(1.25), float("nan"), float("inf"), 7])
+def test_odd_times_and_values_are_logged_as_json_writes_them(t_s):
+    """A time or value that is not a finite Python float takes json's own path: valid JSON, as before."""
+    codec = J.J1939(1574.0)
+    msg = codec.frame("TSC1", J.Requests(100.0, 2), 0.0)
+    log = H.CanLog(_Channels())  # type: ignore[arg-type]
+    log.frame(t_s, "tx", msg, {"I": 3, "B": True, "F": np.float64(0.5), "G": 2.5}, "TSC1")  # type: ignore[dict-item]
+    raw, values = (data for _, _, data in log.take())
+    assert json.loads(raw) == json.loads(json.dumps(H._raw_json(t_s, msg, "TSC1")))
+    assert values == json.dumps({"t_s": round(t_s, 6), "I": 3, "B": True, "F": 0.5, "G": 2.5}, separators=(",", ":")).encode()
+
+
 def test_bad_bus_and_options_are_usage_errors():
     from hdpt.errors import UsageError
 
