@@ -594,16 +594,15 @@ class _PlantLoop:
     def broadcast(self, m: np.ndarray) -> None:
         t = float(m[M.time_s]) - self.plant.P.t0_s
         sig = plant_signals(self.plant, m, self.t_req_nm, not self.safe, self.opts.controller_sa)
-        frames = sorted(self.codec.plant_frames(sig, round(t / J.TICK_S) * J.TICK_S), key=lambda f: _SEND_ORDER[_name_of(f)])
+        named = sorted(((_name_of(f), f) for f in self.codec.plant_frames(sig, round(t / J.TICK_S) * J.TICK_S)), key=lambda nf: _SEND_ORDER[nf[0]])
         # the tick's frames back to back, then logged: a controller blocked on the bus wakes once a tick, not once a
-        # frame (a wake-up costs the sender about 40 µs here)
-        for f in frames:
+        # frame (each wake-up adds tens of µs to the sender's send here)
+        for _, f in named:
             if _send(self.bus, f):
                 self.tx += 1
             else:
                 self.tx_failed += 1
-        for f in frames:
-            name = _name_of(f)
+        for name, f in named:
             self.canlog.frame(float(m[M.time_s]), "tx", f, _decode_values(name, f), name)
 
     def receive(self, msgs: list[can.Message], t_s: float) -> None:

@@ -461,15 +461,6 @@ def raw_state(sig: Signal, raw: int) -> str:
     return _spec_of(sig).state(raw)
 
 
-def _scaled(sig: Signal, raw: int) -> float:
-    return float(raw * sig.scale + sig.offset)
-
-
-def _raw_of(sig: Signal, value: float) -> int:
-    """The raw value nearest to ``value`` after clamping it into the signal's range (half rounds up)."""
-    return _spec_of(sig).raw_of(value)
-
-
 @functools.cache
 def _layout(name: str) -> tuple[tuple[str, int, int], ...]:
     """(signal, start bit, mask) of a message's signals. Every J1939 signal is little-endian and unsigned, so a
@@ -610,11 +601,6 @@ class J1939:
     def _due(self, name: str, t_s: float) -> bool:
         period_ticks = max(1, round(RATES_S[name] / TICK_S))
         return round(t_s / TICK_S) % period_ticks == 0
-
-    def _encode_field(self, f: _Field, value: float | int | bool | None) -> dict[str, int]:
-        out: dict[str, int] = {}
-        self._encode_into(out, f, value)
-        return out
 
     def _encode_into(self, raw: dict[str, int], f: _Field, value: float | int | bool | None) -> None:
         sp = _spec(f.message, f.signal)

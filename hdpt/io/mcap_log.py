@@ -233,6 +233,12 @@ def channel_metadata(topic: str, clutches: tuple[str, ...], run_metadata: dict[s
     return {"rate_hz": run_metadata.get("log_rate_hz", ""), "units": json.dumps(units, ensure_ascii=False)}
 
 
+def _log_json(ns: int, level: int, message: str, name: str) -> bytes:
+    """An event as a foxglove.Log message (``LOG_SCHEMA``), stamped ``ns``."""
+    msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": message, "name": name, "file": "", "line": 0}
+    return json.dumps(msg).encode()
+
+
 class RunLog:
     """Streams one run into an MCAP file. Use ``write_rows`` per kernel segment, then ``finish``."""
 
@@ -282,8 +288,7 @@ class RunLog:
 
     def event(self, t_s: float, level: int, message: str, name: str = "hdpt") -> None:
         ns = max(self._ns(t_s), self.last_ns)
-        msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": message, "name": name, "file": "", "line": 0}
-        self.w.add_message(self.events_channel, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
+        self.w.add_message(self.events_channel, log_time=ns, data=_log_json(ns, level, message, name), publish_time=ns)
         self.last_ns = ns
 
     def add_channel(self, topic: str, schema: dict) -> int:
@@ -317,17 +322,9 @@ class RunLog:
         cid_of: list[int] = []
         data_of: list[bytes] = []
         last = self._channel_ns
-        start_ns = self.start_ns
-        for t_s, level, text, name in events:
-            ns = self._ns(t_s)
-            msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": text, "name": name, "file": "", "line": 0}
-            ns = max(ns, last.get(self.events_channel, 0))
-            last[self.events_channel] = ns
-            ns_of.append(ns)
-            cid_of.append(self.events_channel)
-            data_of.append(json.dumps(msg).encode())
-        for t_s, cid, data in messages:
-            ns = max(start_ns + int(round(t_s * 1e9)), last.get(cid, 0))
+        event_records = [(t_s, self.events_channel, _log_json(self._ns(t_s), level, text, name)) for t_s, level, text, name in events]
+        for t_s, cid, data in (*event_records, *messages):
+            ns = max(self._ns(t_s), last.get(cid, 0))
             last[cid] = ns
             ns_of.append(ns)
             cid_of.append(cid)
