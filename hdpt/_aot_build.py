@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from hdpt import _aot
+from hdpt._jit import ERROR_MODEL
 from hdpt._jit_cache import source_hash
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -72,7 +73,8 @@ def samples() -> dict[str, tuple]:
 def _release_gil_flags() -> Any:
     """numba's ahead-of-time compiler builds its functions' Python wrappers with the GIL held; its
     compile flags are a private class, so the wrappers are asked to release it by a subclass for the
-    build's duration (without it the extension still works, holding the GIL)."""
+    build's duration (without it the extension still works, holding the GIL). The same subclass sets
+    the division-by-zero model of the JIT's dispatchers (``hdpt._jit.ERROR_MODEL``)."""
     from numba.pycc import compiler
 
     base = compiler.Flags
@@ -81,6 +83,7 @@ def _release_gil_flags() -> Any:
         def __init__(self, *a: Any, **k: Any) -> None:
             super().__init__(*a, **k)
             self.release_gil = True
+            self.error_model = ERROR_MODEL  # as the JIT's dispatchers (hdpt._jit)
 
     compiler.Flags = ReleasingFlags  # type: ignore[misc]
     return base

@@ -22,6 +22,14 @@ without it, numba drops the reference-count calls around every array a function 
 of the kernel's time in 0.1). ``_nrt`` is a private numba option: the bounds on numba in
 pyproject.toml are tested (tests/unit/test_tooling.py), and if a numba version no longer knows
 the option, it is simply not passed (the code is the same, a little slower).
+
+**Division by zero is IEEE's** (``ERROR_MODEL``, numba's ``error_model="numpy"``): x/0 gives ±inf or
+NaN instead of raising ZeroDivisionError, so numba drops the zero test and the exception path it
+puts around every division (the kernel has about a hundred; the step is 5–7 % faster). Where a
+result did not divide by zero it is the same to the last bit. A division by zero is not lost: its
+inf or NaN reaches the state, and the kernel's checks (``FAULT_NAN``, ``FAULT_UNSTABLE``) stop the
+run as a numerical fault with the time and the state, where ZeroDivisionError would have been a
+traceback. The ahead-of-time build (``hdpt._aot_build``) compiles with the same model.
 """
 
 from __future__ import annotations
@@ -63,6 +71,7 @@ class Deferred:
 _REGISTRY: list[Deferred] = []
 _LOCK = threading.RLock()
 _STATE: dict[str, Any] = {"njit": None, "flags": {}}
+ERROR_MODEL = "numpy"  # division by zero: IEEE inf/NaN, no ZeroDivisionError (module docstring)
 
 
 def _knows_nrt_option() -> bool:
@@ -96,7 +105,7 @@ def materialize() -> None:
         from numba import njit
 
         _jit_cache.install()  # before any dispatcher exists: their cache folder (hdpt._jit_cache)
-        _STATE["flags"] = {"cache": True, **({"_nrt": False} if _knows_nrt_option() else {})}
+        _STATE["flags"] = {"cache": True, "error_model": ERROR_MODEL, **({"_nrt": False} if _knows_nrt_option() else {})}
         for d in _REGISTRY:
             d.dispatcher = njit(**_KINDS[d.kind], **_STATE["flags"])(d.py_func)
         for name, mod in list(sys.modules.items()):

@@ -11,15 +11,21 @@ from pydantic_core import ErrorDetails
 
 from hdpt.config.cycle import Cycle
 from hdpt.config.files import resolve_file
-from hdpt.config.jobs import JobFile
 from hdpt.config.schedule import Schedule
 from hdpt.config.vehicle import Vehicle
 from hdpt.config.yaml_io import LoadedYaml, load_yaml
 from hdpt.errors import ConfigError
 
-__all__ = ["Cycle", "Schedule", "Vehicle", "resolve_file", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "KINDS"]
+__all__ = ["Cycle", "Schedule", "Vehicle", "resolve_file", "load_spec", "load_vehicle", "load_cycle", "load_schedule", "kinds"]
 
-KINDS: dict[str, type[BaseModel]] = {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule, "jobs": JobFile}
+
+def kinds() -> dict[str, type[BaseModel]]:
+    """The kinds of configuration file, by name. The batch job file's models are built on this first
+    call, not at import: a run never needs them."""
+    from hdpt.config.jobs import JobFile
+
+    return {"vehicle": Vehicle, "cycle": Cycle, "schedule": Schedule, "jobs": JobFile}
+
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hdpt.config import KINDS, validate_doc
+from hdpt.config import kinds, validate_doc
 from hdpt.config.files import resolve_file
 from hdpt.config.yaml_io import load_yaml
 from hdpt.errors import ConfigError, UsageError
@@ -38,7 +38,7 @@ def validate_file(path: str | Path, kind: str | None = None) -> tuple[str | None
     if kind is None:
         return None, [f"{path}: cannot tell the kind of file (vehicle, cycle or schedule); give --kind"]
     try:
-        model = validate_doc(KINDS[kind], doc)
+        model = validate_doc(kinds()[kind], doc)
     except ConfigError as exc:
         return kind, exc.format().splitlines()
     problems = []
@@ -54,7 +54,7 @@ def validate_file(path: str | Path, kind: str | None = None) -> tuple[str | None
 
 
 def json_schema(kind: str) -> dict:
-    schema = KINDS[kind].model_json_schema()
+    schema = kinds()[kind].model_json_schema()
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = f"hdpt {kind} file"
     return schema

@@ -5,6 +5,9 @@ integers; no unions, ``$ref`` or nulls), log times in nanoseconds since the Unix
 wall-clock start plus simulated time), zstd chunks (level 1, ``ZSTD_LEVEL``) with summary and indexes (the ``mcap`` writer's
 defaults otherwise), shift and fault events on ``/events`` as ``foxglove.Log``, and the resolved
 configuration attached and summarised in metadata.
+
+The mcap library itself is imported when the first log is opened (``hdpt.io.mcap_writer``), not
+with this module: a run without a log never imports it.
 """
 
 from __future__ import annotations
@@ -15,42 +18,11 @@ import struct
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, BinaryIO, Sequence
 
-import mcap.writer as _mcap_writer
 import numpy as np
-from mcap.opcode import Opcode
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
 
 from hdpt import __version__, _aot
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
-
-ZSTD_LEVEL = 1
-
-
-class _ZstdAtLevel:
-    """What ``mcap.writer`` sees as its ``zstandard`` module: the same, with ``compress`` at ``ZSTD_LEVEL``.
-
-    mcap 1.x compresses each chunk with ``zstandard.compress(data)``, zstd's default level 3. On hdpt's
-    JSON chunks level 1 is both faster and smaller (the 50 Hz FTP-75 log's 154 MB of chunks: 0.42 s and
-    9.98 MB against 0.84 s and 11.68 MB here). A module attribute of mcap's is private: if a release
-    drops it, nothing is replaced and chunks are compressed at mcap's own level
-    (tests/unit/test_tooling.py checks it in the installed mcap).
-    """
-
-    def __init__(self, module: Any):
-        self._module = module
-
-    def compress(self, data: bytes) -> bytes:
-        return self._module.compress(data, level=ZSTD_LEVEL)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._module, name)
-
-
-if getattr(_mcap_writer, "zstandard", None) is not None and not isinstance(_mcap_writer.zstandard, _ZstdAtLevel):
-    _mcap_writer.zstandard = _ZstdAtLevel(_mcap_writer.zstandard)  # type: ignore[assignment]
-
 
 ENCODE_THREADS_MIN_BATCHES = 4  # blocks of at least this many batches are encoded on threads (RunLog._write_block)
 _POOL: list[ThreadPoolExecutor] = []
@@ -63,84 +35,6 @@ def _encoder_pool() -> ThreadPoolExecutor:
 
 
 os.register_at_fork(after_in_child=_POOL.clear)  # a forked worker (the study pool) starts its own threads
-
-
-class _BlockMessageIndex(MessageIndex):
-    """A MessageIndex whose entries arrive as numpy blocks and are written in one piece."""
-
-    def __init__(self, channel_id: int):
-        super().__init__(channel_id=channel_id, records=[])
-        self.blocks: list[np.ndarray] = []
-
-    def write(self, stream):
-        parts = list(self.blocks)
-        if self.records:  # entries the library's own add_message appended (an event on this channel)
-            parts.append(np.array(self.records, np.uint64).reshape(-1, 2))
-        entries = np.concatenate(parts) if parts else np.zeros((0, 2), np.uint64)
-        if len(parts) > 1:
-            entries = entries[np.argsort(entries[:, 0], kind="stable")]
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(entries.shape[0] * 16)
-        stream.write(entries.astype("<u8").tobytes())
-        stream.finish_record()
-
-
-class FastWriter(Writer):
-    """``mcap.writer.Writer`` with a bulk path for pre-encoded Message records.
-
-    ``add_message`` builds a record object per message through several Python layers (about 7 µs
-    each), and a 50 Hz log of FTP-75 has 560,000 messages. ``add_records`` appends a block of
-    Message records encoded by ``hdpt.io.encode`` to the writer's current chunk and updates its
-    message indexes and statistics, so chunking, compression, CRCs, indexes and the summary stay
-    the library's own (mcap 1.x). Without those internals it falls back to ``add_message``.
-    """
-
-    def _internals(self):
-        return getattr(self, "_Writer__chunk_builder", None), getattr(self, "_Writer__statistics", None)
-
-    def add_records(self, block: bytes, offsets: np.ndarray, times_ns: np.ndarray, channel_ids: np.ndarray) -> None:
-        """block: concatenated records; offsets/times/channel ids: one entry per message, in order."""
-        if len(offsets) == 0:
-            return
-        cb, stats = self._internals()
-        if cb is None or stats is None or not hasattr(self, "_Writer__maybe_finalize_chunk"):
-            ends = np.append(offsets[1:], len(block))
-            for off, end, t, cid in zip(offsets.tolist(), ends.tolist(), times_ns.tolist(), channel_ids.tolist()):
-                seq = int.from_bytes(block[off + 11 : off + 15], "little")
-                self.add_message(cid, log_time=t, data=block[off + 31 : end], publish_time=t, sequence=seq)
-            return
-        buf = cb.record_writer._buffer
-        base = buf.tell()
-        buf.write(block)
-        t0, t1 = int(times_ns.min()), int(times_ns.max())
-        n = len(offsets)
-        if stats.message_count == 0 or t0 < stats.message_start_time:
-            stats.message_start_time = t0
-        stats.message_end_time = max(stats.message_end_time, t1)
-        stats.message_count += n
-        if cb.num_messages == 0 or t0 < cb.message_start_time:
-            cb.message_start_time = t0
-        cb.message_end_time = max(cb.message_end_time, t1)
-        cb.num_messages += n
-        # the message index entries, channel by channel (one sort and one table; each channel's rows a slice of it)
-        order = np.argsort(channel_ids, kind="stable")
-        by_channel = channel_ids[order]
-        entries = np.empty((n, 2), np.uint64)
-        entries[:, 0] = times_ns[order]
-        entries[:, 1] = offsets[order] + base
-        cids, starts, counts = np.unique(by_channel, return_index=True, return_counts=True)
-        for cid, i0, count in zip(cids.tolist(), starts.tolist(), counts.tolist()):
-            stats.channel_message_counts[cid] += count
-            idx = cb.message_indices.get(cid)
-            if idx is None:
-                idx = cb.message_indices[cid] = _BlockMessageIndex(cid)
-            block_entries = entries[i0 : i0 + count]
-            if isinstance(idx, _BlockMessageIndex):
-                idx.blocks.append(block_entries)
-            else:  # the library's own index, begun by add_message in this chunk
-                idx.records.extend((int(a), int(b)) for a, b in block_entries.tolist())
-        self._Writer__maybe_finalize_chunk()
 
 
 # channel -> [(field name in the message, log column, json type, description)], from the log's layout
@@ -255,6 +149,8 @@ class RunLog:
         self.stream = stream
         self.start_ns = int(start_ns)
         self.clutches = clutches
+        from hdpt.io.mcap_writer import CompressionType, FastWriter
+
         self.w = FastWriter(stream, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"hdpt {__version__}")
         ids = []
@@ -413,3 +309,12 @@ def flatten(d: dict, prefix: str = "") -> dict[str, str]:
         else:
             out[key] = str(v)
     return out
+
+
+def __getattr__(name: str) -> Any:
+    """The writer's names, which moved to ``hdpt.io.mcap_writer`` (imported on first use of one)."""
+    if name in ("FastWriter", "ZSTD_LEVEL"):
+        from hdpt.io import mcap_writer
+
+        return getattr(mcap_writer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

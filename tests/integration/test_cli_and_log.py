@@ -371,6 +371,26 @@ def test_a_run_imports_no_scipy_linalg(tmp_path):
     assert out.stdout.strip() == "[]"  # nor the probe's "missing" mark left behind
 
 
+def test_a_run_without_a_log_imports_neither_mcap_nor_the_job_models(tmp_path):
+    """``--no-log`` never opens an MCAP file, so the mcap library (hdpt.io.mcap_writer imports it when a log is
+    first opened) stays unimported, as do the batch job file's models (hdpt.config.kinds); a run with its log
+    imports mcap."""
+    import subprocess
+    import sys
+
+    def imported(write_log: bool) -> list[str]:
+        code = (
+            "import sys; from hdpt import api; "
+            f"api.run(api.load_inputs({str(HD16T)!r}, cycle={str(SHORT)!r}), out_dir={str(tmp_path)!r}, write_log={write_log}); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'mcap' or m == 'hdpt.config.jobs'))"
+        )
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+        return eval(out.stdout.strip())
+
+    assert imported(False) == []
+    assert "mcap.writer" in imported(True)
+
+
 def _last_write_fails(monkeypatch):
     """The log file's last write (the flush when it is closed) fails, as under a file-size limit."""
     import hdpt.io.run_files as rf

@@ -184,8 +184,10 @@ def test_hostile_frames_are_counted_and_ignored(tmp_path):
     h = s["hil"]
     assert h["watchdog_trips"] == 0 and h["ticks"] == 2000
     ignored = h["frames_ignored"]
+    # the junk comes every millisecond while the run lasts: each kind about once per round of the junk list, so
+    # about 95 of each in the 1.0 s a 2,000-tick lockstep run took here in 0.6 (more on a slower machine)
     for reason in ("wrong_dlc", "unknown_id", "wrong_destination", "bad_checksum", "wrong_source", "remote_frame", "error_frame"):
-        assert ignored.get(reason, 0) > 100, (reason, ignored)
+        assert ignored.get(reason, 0) > 20, (reason, ignored)
     assert h["signals_ignored"].get("not_available", 0) > h["ticks"]  # TC1's gear, and TSC1's speed (one per tick)
     clean = _virtual_run(tmp_path / "clean", hostile=False)
     assert clean["hil"]["frames_ignored"] == {}

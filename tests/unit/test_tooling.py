@@ -1,7 +1,7 @@
 """The installed numba and mcap lie within the bounds that pyproject.toml declares, and the private
 internals hdpt relies on are still there in them: numba's ``_nrt=False`` option of ``njit`` and
 its cache index layout (hdpt/_jit_cache.py), the mcap Writer's chunk builder and statistics that
-``hdpt.io.mcap_log.FastWriter`` appends to. A new release that breaks one of them fails here
+``hdpt.io.mcap_writer.FastWriter`` appends to. A new release that breaks one of them fails here
 by name, before it shows up as a slower run (FastWriter falls back to ``add_message``) or a
 compile error in the kernel."""
 
@@ -123,7 +123,7 @@ def test_mcap_message_record_layout_matches_hdpt_encoder():
 def test_mcap_writer_internals_fastwriter_relies_on():
     from mcap.writer import CompressionType
 
-    from hdpt.io.mcap_log import FastWriter
+    from hdpt.io.mcap_writer import FastWriter
 
     w = FastWriter(io.BytesIO(), compression=CompressionType.ZSTD)
     w.start(profile="", library="test")
@@ -143,14 +143,14 @@ def test_mcap_writer_internals_fastwriter_relies_on():
 
 
 def test_mcap_compresses_chunks_at_hdpts_zstd_level():
-    """mcap.writer compresses through its module attribute ``zstandard``, which hdpt.io.mcap_log
+    """mcap.writer compresses through its module attribute ``zstandard``, which hdpt.io.mcap_writer
     wraps to set the level: the chunks of a written file are level-1 frames that mcap reads back."""
     import mcap.writer
     import zstandard
     from mcap.reader import make_reader
     from mcap.writer import CompressionType
 
-    from hdpt.io.mcap_log import ZSTD_LEVEL, FastWriter, _ZstdAtLevel
+    from hdpt.io.mcap_writer import ZSTD_LEVEL, FastWriter, _ZstdAtLevel
 
     assert isinstance(mcap.writer.zstandard, _ZstdAtLevel), "mcap.writer has no module attribute zstandard any more"
     calls = []
@@ -178,7 +178,7 @@ def test_fastwriter_bulk_path_writes_what_the_library_writes(monkeypatch):
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from hdpt.io.mcap_log import FastWriter
+    from hdpt.io.mcap_writer import FastWriter
 
     n = 40
     times = 1_000_000_000 + 20_000_000 * np.arange(n, dtype=np.int64)
