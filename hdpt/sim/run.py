@@ -145,6 +145,11 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
                     behind.drain()
                 raise fault(c, status, k, x, s)
             deliver(log)
+            if not np.isfinite(acc).all():  # a NaN or inf that reached only a total (IEEE division: hdpt._jit.ERROR_MODEL)
+                if behind is not None:
+                    behind.drain()
+                detail = "an accumulated energy, time or mass became NaN or infinite in this segment"
+                raise SimulationFault("nan", P.t0_s + k1 * P.dt_s, state_dict(x, s), detail)
             if progress is not None:
                 progress(k1 * P.dt_s, total)
         if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:

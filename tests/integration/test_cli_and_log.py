@@ -13,7 +13,7 @@ import yaml
 from click.testing import CliRunner
 from mcap.reader import NonSeekingReader, make_reader
 
-from hdpt.api import run
+from hdpt.api import load_inputs, run
 from hdpt.cli import main
 from hdpt.errors import Interrupted, SimulationFault
 from hdpt.sim.layout import LOG
@@ -93,6 +93,29 @@ def test_engine_stall_is_a_fault_with_time_and_state(tmp_path):
     assert r.exit_code == 3
     assert "engine_stall" in r.stderr and "t = " in r.stderr
     assert sorted(x.name for x in (tmp_path / "o").iterdir()) == ["hd16t-nycc-baseline_engine_speed.fault.mcap"]
+
+
+def test_a_total_that_becomes_nan_is_a_fault_not_a_summary(tmp_path, monkeypatch):
+    """Division is IEEE's in the kernel (hdpt._jit.ERROR_MODEL): a NaN that reached only an accumulated total,
+    not the state the kernel checks, stops the run at the end of its segment as a numerical fault (exit 3),
+    with nothing but the fault's log written."""
+    import hdpt._aot as aot
+    from hdpt.sim.layout import A
+
+    real = aot.call
+
+    def poisoned(fn, *args):
+        status = real(fn, *args)
+        if getattr(fn, "__name__", "") == "run_segment" and args[4] > 0:  # the second segment on
+            args[3][A.e_aero] = np.nan
+        return status
+
+    monkeypatch.setattr(aot, "call", poisoned)
+    with pytest.raises(SimulationFault) as e:
+        run(load_inputs(HD16T, cycle=str(SHORT)), out_dir=tmp_path)
+    assert e.value.kind == "nan" and e.value.time_s == pytest.approx(200.0)
+    assert "accumulated" in str(e.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["hd16t-nycc-baseline_engine_speed.fault.mcap"]
 
 
 def test_interrupt_leaves_no_files(tmp_path):
