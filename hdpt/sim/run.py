@@ -15,7 +15,7 @@ from hdpt.model.gearbox import CL_STROKE, PROFILE_LINE
 from hdpt.model.shift_controller import KIND_FIXED, KIND_GEAR_SEQUENCE
 from hdpt.model.torque_converter import torques
 from hdpt.sim import kernel as K
-from hdpt.sim.layout import A_NEG_MIN0, LOSS_TERMS, SC, XC, S, X, acc_size, block, log_width
+from hdpt.sim.layout import A_NEG_MIN0, LOG, LOSS_TERMS, SC, XC, S, X, acc_size, block, log_width
 from hdpt.sim.params import Compiled, step_limits
 from hdpt.units import radps_to_rpm, s_to_ms
 
@@ -144,12 +144,20 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
                 if behind is not None:
                     behind.drain()
                 raise fault(c, status, k, x, s)
-            deliver(log)
-            if not np.isfinite(acc).all():  # a NaN or inf that reached only a total (IEEE division: hdpt._jit.ERROR_MODEL)
+            if not (np.isfinite(acc).all() and np.isfinite(x).all()):
+                # a NaN or inf in a state the kernel does not check each step (a piston, an integrator) or in a
+                # total (IEEE division: hdpt._jit.ERROR_MODEL): the rows before the first bad one are kept
+                bad = ~np.isfinite(log).all(axis=1)
+                first = int(np.argmax(bad)) if bad.any() else len(log)
+                deliver(log[:first])
                 if behind is not None:
                     behind.drain()
-                detail = "an accumulated energy, time or mass became NaN or infinite in this segment"
-                raise SimulationFault("nan", P.t0_s + k1 * P.dt_s, state_dict(x, s), detail)
+                t_bad = float(log[first, LOG.time_s]) if first < len(log) else P.t0_s + k1 * P.dt_s
+                where = " (first in the log at this time)" if first < len(log) else " in this segment"
+                names = [_state_name(c, int(i)) for i in np.flatnonzero(~np.isfinite(x))]
+                detail = "a state or an accumulated total became NaN or infinite" + where + (f": {', '.join(names)}" if names else "")
+                raise SimulationFault("nan", t_bad, state_dict(x, s), detail)
+            deliver(log)
             if progress is not None:
                 progress(k1 * P.dt_s, total)
         if s[S.sq_active] == 1 and x[X.sq_tail_s] >= 0.0:
@@ -191,6 +199,14 @@ class _SinkThread:
         if self.pending is not None:
             wait([self.pending])
         self.pool.shutdown(wait=True)
+
+
+def _state_name(c: Compiled, i: int) -> str:
+    """The name of slot ``i`` of the continuous state ``x`` (a clutch's slots named with its clutch)."""
+    if i < len(X):
+        return X(i).name
+    clutch, slot = divmod(i - len(X), len(XC))
+    return f"clutch {c.clutch_names[clutch]} {XC(slot).name}"
 
 
 def state_dict(x: np.ndarray, s: np.ndarray) -> dict[str, float]:

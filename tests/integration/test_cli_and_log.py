@@ -118,6 +118,26 @@ def test_a_total_that_becomes_nan_is_a_fault_not_a_summary(tmp_path, monkeypatch
     assert [p.name for p in tmp_path.iterdir()] == ["hd16t-nycc-baseline_engine_speed.fault.mcap"]
 
 
+def test_a_nan_in_a_piston_is_a_fault_named_by_the_state(tmp_path):
+    """A spring rate that passes validation but is subnormal (5e-324 N/m, no preload) makes clutch CH's piston
+    target infinite and its position NaN when it is first applied (the attacker's file of 0.6). The kernel checks
+    the speeds each step; the run checks the whole state after each segment: a fault (exit 3) at the first log
+    row that holds the NaN, naming the slot, with the log up to there kept and readable."""
+
+    def tiny_spring(d: dict) -> None:
+        d["gearbox"]["clutches"]["CH"] |= {"spring_rate_n_per_m": 5e-324, "spring_preload_n": 0}
+
+    inputs = load_inputs(HD16T, cycle=str(SHORT))
+    with pytest.raises(SimulationFault) as e:
+        run(inputs_with(vehicle=make_vehicle(tiny_spring), cycle=inputs.cycle), out_dir=tmp_path)
+    assert e.value.kind == "nan" and "clutch CH piston_pos" in str(e.value)
+    assert 50 < e.value.time_s < 70  # the first log row with the NaN, not the segment's end (100 s)
+    (log,) = tmp_path.iterdir()
+    assert log.name.endswith(".fault.mcap")
+    with log.open("rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/vehicle"])) > 0
+
+
 def test_interrupt_leaves_no_files(tmp_path):
     def stop(done, total):
         raise KeyboardInterrupt
