@@ -382,6 +382,31 @@ def compile_run(
     gr = _a(cycle.grade_si())
     env_t0, env_lo, env_hi = trace_envelope(t, vv)
     log_every = max(1, int(round(1.0 / (log_rate_hz * dt_s)))) if log_rate_hz > 0 else 1 << 62
+    try:
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):  # a non-finite result is refused below
+            P = _params(vehicle, schedule, schedule_file, t, vv, gr, env_t0, env_lo, env_hi, dt_s, log_every, strict, adaptive, dt_long_s)
+    except ArithmeticError as exc:  # values valid one by one whose arithmetic is not (a subnormal angle, a capacity of 1e-320)
+        what = {ZeroDivisionError: "a division by zero", OverflowError: "a number beyond a float's range"}.get(type(exc), type(exc).__name__)
+        raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [("", None, f"these values cannot be compiled into a model: {what} ({exc})")]) from None
+    bad = non_finite(P)
+    if bad:
+        raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [("", None, f"compiling these values gives a non-finite {', '.join(bad)}")])
+    n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
+    return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))
+
+
+def non_finite(P: tuple, prefix: str = "") -> list[str]:
+    """The parameters (dotted names) of ``SimParams`` that are NaN or infinite somewhere."""
+    out = []
+    for name, v in zip(P._fields, P):  # type: ignore[attr-defined]
+        if isinstance(v, tuple) and hasattr(v, "_fields"):
+            out += non_finite(v, f"{prefix}{name}.")
+        elif isinstance(v, (float, np.ndarray)) and not np.isfinite(v).all():
+            out.append(prefix + name)
+    return out
+
+
+def _params(vehicle, schedule, schedule_file, t, vv, gr, env_t0, env_lo, env_hi, dt_s, log_every, strict, adaptive, dt_long_s) -> SimParams:
     P = SimParams(
         eng=engine_params(vehicle),
         ctl=controller_params(vehicle),
@@ -411,8 +436,7 @@ def compile_run(
     )
     if adaptive:
         P = P._replace(busy_steps=busy_steps(P))
-    n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
-    return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))
+    return P
 
 
 def busy_steps(P: SimParams) -> int:

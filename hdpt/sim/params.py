@@ -7,6 +7,7 @@ configuration; nothing here knows of files.
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 from dataclasses import dataclass
 
@@ -68,11 +69,12 @@ def step_limits(P: SimParams) -> list[StepLimit]:
     tau_min = float(np.min(P.eng.tau_s))
     out.append(StepLimit("engine.torque_time_constant", tau_min, f"smallest torque lag τ = {tau_min:g} s"))
     lam_e, lam_t = converter_stiffness(P)
-    out.append(StepLimit("engine.inertia_kgm2", 2.0 / lam_e * STEP_MARGIN, f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
+    lim_e = 2.0 / lam_e * STEP_MARGIN if lam_e > 0 else math.inf  # a converter with no capacity: no limit
+    out.append(StepLimit("engine.inertia_kgm2", lim_e, f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
     out.append(
         StepLimit(
             "torque_converter.turbine_inertia_kgm2",
-            2.0 / lam_t * STEP_MARGIN,
+            2.0 / lam_t * STEP_MARGIN if lam_t > 0 else math.inf,  # a converter with no capacity: no limit
             f"converter torque on the free turbine during a shift, |∂T_t/∂ω_t| / J_1 up to {lam_t:.3g} 1/s",
         )
     )

@@ -1,5 +1,6 @@
 """Hostile and degenerate input through the CLI: a clean error and exit code, quickly, nothing left behind."""
 
+import json
 import math
 import os
 import pickle
@@ -142,6 +143,39 @@ def test_bad_vehicle_values(tmp_path, change, msg):
     r = invoke("run", _vehicle(tmp_path, change), "--cycle", NYCC, "--no-log", "--out", tmp_path / "o")  # ... and the command
     _clean(r)
     assert msg in r.stderr
+
+
+@pytest.mark.parametrize(
+    "change, msg",
+    [
+        (lambda d: d["engine_controller"].update(alpha_deg=5e-324), "a division by zero"),
+        (lambda d: d["torque_converter"].update(reference_speed_rpm=1e200), "a number beyond a float's range"),
+        (lambda d: d["torque_converter"].update(reference_speed_rpm=1e-300), "non-finite tc.capacity_nms2"),
+    ],
+    ids=["subnormal alpha", "huge reference speed", "tiny reference speed"],
+)
+def test_values_valid_alone_whose_arithmetic_fails(tmp_path, change, msg):
+    """Each value passes its own bounds, but compiling them divides by zero, overflows a float or gives an
+    infinite table (the attacker's files of 0.6): exit 2 naming the file, not a traceback."""
+    path = _vehicle(tmp_path, change)
+    r = invoke("run", path, "--cycle", NYCC, "--no-log", "--out", tmp_path / "o")
+    _clean(r)
+    assert msg in r.stderr and str(path) in r.stderr
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_a_converter_with_no_capacity_runs_without_dividing_by_zero(tmp_path):
+    """Capacities of 1e-320 N·m pass validation and are exactly 0 once divided by the reference speed squared:
+    the converter carries nothing, so it sets no step limit (hdpt.sim.params.step_limits), and the run ends
+    normally with the truck standing still."""
+
+    def no_capacity(d: dict) -> None:
+        tc = d["torque_converter"]
+        tc["input_torque_at_reference_nm"] = [1e-320 if i <= 1.0 else -1e-320 for i in tc["speed_ratio"]]  # over-run rows negative
+
+    r = invoke("run", _vehicle(tmp_path, no_capacity), "--cycle", NYCC, "--no-log", "--out", tmp_path / "o", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["distance_km"] < 0.001
 
 
 @pytest.mark.parametrize(
