@@ -35,7 +35,7 @@ from hdpt.sim import kernel as K
 from hdpt.sim.control import controller_step
 from hdpt.sim.layout import CTL, M, S, X, log_width
 from hdpt.sim.params import Compiled
-from hdpt.sim.run import EVENT_CAPACITY, SimResult, check_step, fault, initial_state, n_log_rows
+from hdpt.sim.run import EVENT_CAPACITY, SimResult, check_step, fault, initial_state, n_log_rows, nonfinite_fault
 from hdpt.summary import summarize
 
 LogSink = Callable[[np.ndarray, np.ndarray], None]  # (log rows, events since the last call)
@@ -260,6 +260,12 @@ class Plant:
             self._deliver(log[: n_log_rows(k0, kf + 1, self.P.log_every)], force=True)
             self.k = kf + 1
             self.fault = fault(self.compiled, status, kf, self.x, self.s)
+            raise self.fault
+        bad = nonfinite_fault(self.compiled, self.x, self.s, self.acc, log, self.P.t0_s + k1 * self.P.dt_s)
+        if bad is not None:  # a NaN or inf the kernel does not check at each step (hdpt.sim.run.nonfinite_fault)
+            self._deliver(log[: bad[0]], force=True)
+            self.k = k1
+            self.fault = bad[1]
             raise self.fault
         self.k = k1
         self._deliver(log, force=self.done)

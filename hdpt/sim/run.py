@@ -144,19 +144,12 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
                 if behind is not None:
                     behind.drain()
                 raise fault(c, status, k, x, s)
-            if not (np.isfinite(acc).all() and np.isfinite(x).all()):
-                # a NaN or inf in a state the kernel does not check each step (a piston, an integrator) or in a
-                # total (IEEE division: hdpt._jit.ERROR_MODEL): the rows before the first bad one are kept
-                bad = ~np.isfinite(log).all(axis=1)
-                first = int(np.argmax(bad)) if bad.any() else len(log)
-                deliver(log[:first])
+            bad = nonfinite_fault(c, x, s, acc, log, P.t0_s + k1 * P.dt_s)
+            if bad is not None:
+                deliver(log[: bad[0]])
                 if behind is not None:
                     behind.drain()
-                t_bad = float(log[first, LOG.time_s]) if first < len(log) else P.t0_s + k1 * P.dt_s
-                where = " (first in the log at this time)" if first < len(log) else " in this segment"
-                names = [_state_name(c, int(i)) for i in np.flatnonzero(~np.isfinite(x))]
-                detail = "a state or an accumulated total became NaN or infinite" + where + (f": {', '.join(names)}" if names else "")
-                raise SimulationFault("nan", t_bad, state_dict(x, s), detail)
+                raise bad[1]
             deliver(log)
             if progress is not None:
                 progress(k1 * P.dt_s, total)
@@ -199,6 +192,25 @@ class _SinkThread:
         if self.pending is not None:
             wait([self.pending])
         self.pool.shutdown(wait=True)
+
+
+def nonfinite_fault(c: Compiled, x: np.ndarray, s: np.ndarray, acc: np.ndarray, log: np.ndarray, t_end_s: float) -> tuple[int, SimulationFault] | None:
+    """After a kernel call that returned OK: ``None`` if the state and the totals are finite, else the number of
+    the call's log rows before the first one that is not, and the fault to raise.
+
+    The kernel checks the speeds and the engine torque at every step; a NaN or inf elsewhere (a piston pushed by
+    a subnormal spring, a total: division is IEEE's, hdpt._jit.ERROR_MODEL) is caught here, once per call. The
+    fault's time is that of the first log row holding it, else the call's end; the bad state slots are named.
+    """
+    if np.isfinite(acc).all() and np.isfinite(x).all():
+        return None
+    bad = ~np.isfinite(log).all(axis=1)
+    first = int(np.argmax(bad)) if bad.any() else len(log)
+    t_bad = float(log[first, LOG.time_s]) if first < len(log) else t_end_s
+    where = " (first in the log at this time)" if first < len(log) else " by this time"
+    names = [_state_name(c, int(i)) for i in np.flatnonzero(~np.isfinite(x))]
+    detail = "a state or an accumulated total became NaN or infinite" + where + (f": {', '.join(names)}" if names else "")
+    return first, SimulationFault("nan", t_bad, state_dict(x, s), detail)
 
 
 def _state_name(c: Compiled, i: int) -> str:

@@ -35,6 +35,26 @@ def _compiled(cycle: str, seconds: float | None = None, log_rate_hz: float = 50.
     return c, inputs
 
 
+def test_a_nan_in_a_piston_stops_the_plant_with_a_fault(tmp_path):
+    """The plant stepped from Python checks its whole state after each tick as ``hdpt run`` does after each
+    segment: a subnormal clutch spring rate (which validates) makes clutch CH's piston NaN when it is first
+    applied; the tick that did it raises a ``nan`` fault naming the slot, at the first log row holding it,
+    and the plant refuses to go on."""
+    from hdpt.errors import SimulationFault
+    from tests.conftest import make_vehicle
+
+    inputs = load_inputs(VEH, cycle="nycc")
+    vehicle = make_vehicle(lambda d: d["gearbox"]["clutches"]["CH"].update(spring_rate_n_per_m=5e-324, spring_preload_n=0.0))
+    c = compile_run(vehicle, inputs.cycle, inputs.schedule, dt_s=1e-3, log_rate_hz=100.0)
+    plant = Plant(c, tick_s=0.01, inputs=inputs)
+    with pytest.raises(SimulationFault) as e:
+        run_split(plant)
+    assert e.value.kind == "nan" and "clutch CH piston_pos" in str(e.value)
+    assert 50 < e.value.time_s < 70
+    with pytest.raises(UsageError, match="stopped with a fault"):
+        plant.step()
+
+
 def test_split_at_1ms_equals_the_fused_kernel():
     """The first 150 s of FTP-75 (launches, eight shifts, lock-up, braking to rest) at a 1 ms tick:
     every accumulator, event and log row equal to the fused kernel's, bit for bit."""
