@@ -345,6 +345,17 @@ def check_brakes(vehicle: Vehicle, cycle: Cycle, vehicle_file: str = "") -> None
         )
 
 
+def check_steps(cycle: Cycle, dt_s: float) -> None:
+    """A run of ``cycle`` at ``dt_s`` must take at most MAX_STEPS steps (UsageError)."""
+    steps = (cycle.time_s[-1] - cycle.time_s[0]) / dt_s
+    if not steps <= MAX_STEPS:
+        raise UsageError(
+            f"{steps:.3g} steps ({cycle.time_s[-1] - cycle.time_s[0]:g} s of cycle {cycle.name} at "
+            f"{dt_s * 1e3:g} ms) exceed the limit of {MAX_STEPS:.0e} steps per run; use a larger step "
+            "or a shorter cycle"
+        )
+
+
 def compile_run(
     vehicle: Vehicle,
     cycle: Cycle,
@@ -370,13 +381,7 @@ def compile_run(
         ec = vehicle.engine_controller.model_copy(update={"alpha_deg": float(alpha_deg)})
         vehicle = vehicle.model_copy(update={"engine_controller": ec})
     check_brakes(vehicle, cycle, vehicle_file)
-    steps = (cycle.time_s[-1] - cycle.time_s[0]) / dt_s
-    if not steps <= MAX_STEPS:
-        raise UsageError(
-            f"{steps:.3g} steps ({cycle.time_s[-1] - cycle.time_s[0]:g} s of cycle {cycle.name} at "
-            f"{dt_s * 1e3:g} ms) exceed the limit of {MAX_STEPS:.0e} steps per run; use a larger step "
-            "or a shorter cycle"
-        )
+    check_steps(cycle, dt_s)
     t = _a(cycle.time_s)
     vv = _a(cycle.speed_si())
     gr = _a(cycle.grade_si())
@@ -389,8 +394,11 @@ def compile_run(
         what = {ZeroDivisionError: "a division by zero", OverflowError: "a number beyond a float's range"}.get(type(exc), type(exc).__name__)
         raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [("", None, f"these values cannot be compiled into a model: {what} ({exc})")]) from None
     bad = non_finite(P)
+    if bad and alpha_deg is not None and all(b.startswith("ctl.") for b in bad):
+        raise UsageError(f"α = {alpha_deg:g}° (given for this run) gives a throttle table that is not finite ({', '.join(bad)}): use a larger α")
     if bad:
-        raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [("", None, f"compiling these values gives a non-finite {', '.join(bad)}")])
+        key = "engine_controller.alpha_deg" if all(b.startswith("ctl.") for b in bad) else ""
+        raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [(key, None, f"compiling these values gives a non-finite {', '.join(bad)}")])
     n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
     return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))
 

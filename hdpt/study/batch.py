@@ -25,17 +25,19 @@ import os
 import stat
 import time
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
 from hdpt import __version__, _jit_cache, stop
+from hdpt.compile import check_steps, compile_run
 from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, resolve_file, validate_doc
 from hdpt.config.jobs import MAX_RUNS, JobFile, RunEntry, Variant
-from hdpt.config.yaml_io import load_yaml
-from hdpt.errors import HdptError, OutputError, UsageError
+from hdpt.config.yaml_io import load_yaml, with_lines
+from hdpt.errors import ConfigError, HdptError, OutputError, UsageError
 from hdpt.io import atomic
 from hdpt.io.tables import write_table
-from hdpt.study.derive import DeriveSettings
+from hdpt.study.derive import DeriveSettings, _fixed
 from hdpt.study.engine import DaskEngine, LocalEngine, TaskFailure
 from hdpt.study.runner import RunTask, VehicleRef, _derived_path, derive_task, simulate_task
 from hdpt.summary import flat_figures
@@ -252,7 +254,51 @@ def plan(job: JobFile, job_path: str | Path, say: Callable[[str], None] = lambda
         seen[name] = len(out)
         key = run_key(ref, cyc, sched, alpha, job, settings)
         out.append(BatchRun(name, key, ref, vname, cyc, str(cpath), sched, spath if sched is not None else _derived_path(alpha), alpha))
+    _preflight(out, job, job_path)
     return out
+
+
+def _preflight(runs: list[BatchRun], job: JobFile, job_path: Path) -> None:
+    """What compiling a run would refuse, found before any run starts (exit 2, nothing written) rather than as a
+    failed run each: a schedule's gears against its vehicle's gearbox, α and the step against the model (once per
+    distinct vehicle, schedule and α, on a cycle of a second at rest), and each cycle's number of steps."""
+    dt_s = ms_to_s(job.dt_ms)
+    rest = Cycle(schema_version=1, name="preflight", time_s=[0.0, 1.0], speed_mps=[0.0, 0.0])
+    problems: list[str] = []
+    done: set[tuple] = set()
+
+    def check(key: tuple, run: BatchRun, fn: Callable[[], Any]) -> None:
+        if key in done:
+            return
+        done.add(key)
+        try:
+            fn()
+        except ConfigError as exc:
+            problems.append(f"{job_path}: run {run.name}: {with_lines(exc)}")
+        except HdptError as exc:
+            problems.append(f"{job_path}: run {run.name}: {exc}")
+
+    for r in runs:  # the step against each cycle first (a step that fails there fails the model's check too)
+        check(("cycle", r.cycle_path), r, partial(check_steps, r.cycle, dt_s))
+    for r in runs if not problems else []:
+        sched = r.schedule or _fixed(1)  # a derived schedule is made for the vehicle's own gears
+        model = partial(
+            compile_run,
+            r.vehicle.vehicle,
+            rest,
+            sched,
+            dt_s=dt_s,
+            log_rate_hz=job.log_rate_hz,
+            alpha_deg=r.alpha_deg,
+            adaptive=job.stepping == "adaptive",
+            schedule_file=r.schedule_path,
+            vehicle_file=r.vehicle.path,
+        )
+        check(("model", r.vehicle.path, r.variant, r.schedule_path if r.schedule else "derived", r.alpha_deg), r, model)
+        if len(problems) >= 20:
+            break
+    if problems:
+        raise UsageError(problems[0] if len(problems) == 1 else f"{len(problems)} problems:\n" + "\n".join(problems))
 
 
 def _summary_path(out_dir: Path, run: BatchRun) -> Path:

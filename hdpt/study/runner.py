@@ -72,7 +72,13 @@ def parse_alphas(text: str) -> list[float]:
                 raise UsageError(f"--alpha {text}: stop must not be below start")
             alphas = [round(start + k * step, 10) for k in range(n)]
         else:
-            alphas = [float(x) for x in text.split(",") if x.strip()]
+            items = text.split(",")
+            if len(items) > 1 and not all(x.strip() for x in items):
+                raise UsageError(f"--alpha {text!r}: an empty entry in the comma list")
+            alphas = [float(x) for x in items if x.strip()]
+            twice = sorted({f"{a:g}" for a in alphas if alphas.count(a) > 1})
+            if twice:
+                raise UsageError(f"--alpha {text}: α {', '.join(twice)} given more than once (each would be the same run)")
             if len(alphas) > MAX_ALPHAS:
                 raise UsageError(f"--alpha: {len(alphas)} values of α, over the limit of {MAX_ALPHAS} per study")
     except ValueError:

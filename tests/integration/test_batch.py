@@ -156,6 +156,23 @@ def test_job_file_errors_name_the_file_key_and_line(elsewhere):
     assert r.exit_code == 2
 
 
+def test_what_compiling_a_run_would_refuse_is_a_job_error_before_any_run(elsewhere):
+    """A schedule whose gear the vehicle lacks, a step too small for the cycle, an α too small for the throttle
+    table: each valid in its own file, refused together before any run starts (exit 2, the run named, nothing
+    written), not run, retried and reported as failed runs with exit 3 (the attacker's job files of 0.6)."""
+    (elsewhere / "fx9.yaml").write_text("schema_version: 1\nname: fx9\nkind: fixed\nfixed: {gear: 9}\n")
+    cases = [
+        ("runs:\n  - {vehicle: hd16t, cycle: nycc, schedule: fx9.yaml}\n", "fx9.yaml:4: fixed.gear: gear 9 does not exist"),
+        ("dt_ms: 1.0e-320\nruns:\n  - {vehicle: hd16t, cycle: nycc}\n", "exceed the limit"),
+        ("runs:\n  - {vehicle: hd16t, cycle: nycc, alpha_deg: 1.0e-320}\n", "gives a throttle table that is not finite"),
+    ]
+    for body, msg in cases:
+        (elsewhere / "jobs.yaml").write_text("schema_version: 1\nname: bad\n" + body)
+        r = CliRunner().invoke(main, ["batch", "jobs.yaml", "--jobs", "1"])
+        assert r.exit_code == 2 and msg in r.output and "run hd16t-nycc-" in r.output, r.output
+        assert not Path("bad").exists() and not Path("runs").exists()
+
+
 def test_init_makes_a_project_that_runs_and_validates_from_anywhere(elsewhere):
     r = CliRunner().invoke(main, ["init", "my-truck"])
     assert r.exit_code == 0, r.output

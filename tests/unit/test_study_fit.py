@@ -77,6 +77,8 @@ def test_parse_alphas(text, alphas):
         ("5:85:1e-8", "than the limit of 90"),
         ("-1e308:1e308:1e306", "than the limit of 90"),
         ("5:inf:10", "finite numbers"),
+        ("40,40", "α 40 given more than once"),
+        ("40,,50", "an empty entry"),
     ],
 )
 def test_bad_alpha_text_is_refused(tmp_path, text, msg):
