@@ -124,7 +124,7 @@ def read_csv_columns(path: Path) -> dict[str, list[float]]:
     if not path.exists():
         raise ValueError(f"CSV file {path} does not exist")
     try:
-        text = read_limited(path, "CSV file").decode("utf-8")
+        text = read_limited(path, "CSV file").decode("utf-8-sig")  # a byte-order mark (a spreadsheet's UTF-8 export) is not part of the header
     except UnicodeDecodeError:
         raise ValueError(f"CSV file {path} is not UTF-8 text") from None
     cols: dict[str, list[float]] = {}

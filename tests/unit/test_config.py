@@ -172,6 +172,15 @@ def test_cycle_csv_errors_name_the_csv(tmp_path):
         load_cycle(write(tmp_path, "c.yaml", "schema_version: 1\nname: c\ncsv: c.csv\n"))
 
 
+def test_a_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
+    """A spreadsheet's "CSV UTF-8" export begins with a byte-order mark: it is not part of the first column's name."""
+    (tmp_path / "c.csv").write_bytes(b"\xef\xbb\xbftime_s,speed_mps\r\n0,0\r\n10,5\r\n")
+    (tmp_path / "d.csv").write_text("time_s,speed_mps\n0,0\n10,5\n")
+    a = load_cycle(write(tmp_path, "c.yaml", "schema_version: 1\nname: c\ncsv: c.csv\n"))
+    b = load_cycle(write(tmp_path, "d.yaml", "schema_version: 1\nname: c\ncsv: d.csv\n"))
+    assert a.time_s == b.time_s == [0.0, 10.0] and a.speed_si() == b.speed_si()
+
+
 def test_schedule_kind_needs_its_section(tmp_path):
     text = "schema_version: 1\nname: s\nkind: speed_throttle\nengine_speed:\n  upshift_rpm: [1]\n  downshift_rpm: [0]\n"
     with pytest.raises(ConfigError) as e:
