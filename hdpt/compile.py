@@ -394,10 +394,11 @@ def compile_run(
         what = {ZeroDivisionError: "a division by zero", OverflowError: "a number beyond a float's range"}.get(type(exc), type(exc).__name__)
         raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [("", None, f"these values cannot be compiled into a model: {what} ({exc})")]) from None
     bad = non_finite(P)
-    if bad and alpha_deg is not None and all(b.startswith("ctl.") for b in bad):
-        raise UsageError(f"α = {alpha_deg:g}° (given for this run) gives a throttle table that is not finite ({', '.join(bad)}): use a larger α")
     if bad:
-        key = "engine_controller.alpha_deg" if all(b.startswith("ctl.") for b in bad) else ""
+        throttle = all(b.startswith("ctl.") for b in bad)  # only the throttle table: α is the cause
+        if throttle and alpha_deg is not None:
+            raise UsageError(f"α = {alpha_deg:g}° (given for this run) gives a throttle table that is not finite ({', '.join(bad)}): use a larger α")
+        key = "engine_controller.alpha_deg" if throttle else ""
         raise ConfigError(vehicle_file or f"vehicle {vehicle.name}", [(key, None, f"compiling these values gives a non-finite {', '.join(bad)}")])
     n_steps = int(math.floor((t[-1] - t[0]) / dt_s + 1e-9))
     return Compiled(P, n_steps, tuple(vehicle.gearbox.clutches), len(vehicle.gearbox.gears))

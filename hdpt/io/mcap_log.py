@@ -2,7 +2,7 @@
 
 One JSON channel per subsystem with a JSON Schema in Foxglove's subset (objects, numbers,
 integers; no unions, ``$ref`` or nulls), log times in nanoseconds since the Unix epoch (the run's
-wall-clock start plus simulated time), zstd chunks (level 1, ``ZSTD_LEVEL``) with summary and indexes (the ``mcap`` writer's
+wall-clock start plus simulated time), zstd chunks (level 1, ``hdpt.io.mcap_writer.ZSTD_LEVEL``) with summary and indexes (the ``mcap`` writer's
 defaults otherwise), shift and fault events on ``/events`` as ``foxglove.Log``, and the resolved
 configuration attached and summarised in metadata.
 
@@ -309,12 +309,3 @@ def flatten(d: dict, prefix: str = "") -> dict[str, str]:
         else:
             out[key] = str(v)
     return out
-
-
-def __getattr__(name: str) -> Any:
-    """The writer's names, which moved to ``hdpt.io.mcap_writer`` (imported on first use of one)."""
-    if name in ("FastWriter", "ZSTD_LEVEL"):
-        from hdpt.io import mcap_writer
-
-        return getattr(mcap_writer, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

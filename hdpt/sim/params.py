@@ -69,16 +69,21 @@ def step_limits(P: SimParams) -> list[StepLimit]:
     tau_min = float(np.min(P.eng.tau_s))
     out.append(StepLimit("engine.torque_time_constant", tau_min, f"smallest torque lag τ = {tau_min:g} s"))
     lam_e, lam_t = converter_stiffness(P)
-    lim_e = 2.0 / lam_e * STEP_MARGIN if lam_e > 0 else math.inf  # a converter with no capacity: no limit
-    out.append(StepLimit("engine.inertia_kgm2", lim_e, f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
+    out.append(StepLimit("engine.inertia_kgm2", _explicit_limit(lam_e), f"converter load on the engine, |∂T_p/∂ω_p| / J_e up to {lam_e:.3g} 1/s"))
     out.append(
         StepLimit(
             "torque_converter.turbine_inertia_kgm2",
-            2.0 / lam_t * STEP_MARGIN if lam_t > 0 else math.inf,  # a converter with no capacity: no limit
+            _explicit_limit(lam_t),
             f"converter torque on the free turbine during a shift, |∂T_t/∂ω_t| / J_1 up to {lam_t:.3g} 1/s",
         )
     )
     return out
+
+
+def _explicit_limit(lam: float) -> float:
+    """The step for a mode of rate ``lam`` (1/s): STEP_MARGIN × explicit Euler's bound 2/λ; none for a mode
+    of rate 0 (a converter that carries nothing)."""
+    return 2.0 / lam * STEP_MARGIN if lam > 0 else math.inf
 
 
 STEP_MARGIN = 0.5  # a step at half the explicit Euler stability bound 2/λ

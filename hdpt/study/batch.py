@@ -37,7 +37,7 @@ from hdpt.config.yaml_io import load_yaml, with_lines
 from hdpt.errors import ConfigError, HdptError, OutputError, UsageError
 from hdpt.io import atomic
 from hdpt.io.tables import write_table
-from hdpt.study.derive import DeriveSettings, _fixed
+from hdpt.study.derive import DeriveSettings, fixed_schedule
 from hdpt.study.engine import DaskEngine, LocalEngine, TaskFailure
 from hdpt.study.runner import RunTask, VehicleRef, _derived_path, derive_task, simulate_task
 from hdpt.summary import flat_figures
@@ -281,7 +281,7 @@ def _preflight(runs: list[BatchRun], job: JobFile, job_path: Path) -> None:
     for r in runs:  # the step against each cycle first (a step that fails there fails the model's check too)
         check(("cycle", r.cycle_path), r, partial(check_steps, r.cycle, dt_s))
     for r in runs if not problems else []:
-        sched = r.schedule or _fixed(1)  # a derived schedule is made for the vehicle's own gears
+        sched = r.schedule or fixed_schedule(1)  # a derived schedule is made for the vehicle's own gears
         model = partial(
             compile_run,
             r.vehicle.vehicle,

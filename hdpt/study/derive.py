@@ -74,7 +74,8 @@ def _grid(s: DeriveSettings) -> np.ndarray:
     return np.arange(s.speed_step_mph, s.top_speed_mph + 1e-9, s.speed_step_mph)
 
 
-def _fixed(gear: int) -> Schedule:
+def fixed_schedule(gear: int) -> Schedule:
+    """A schedule that holds ``gear`` (the ramps' manual gear; a stand-in where only the vehicle's gears matter)."""
     return Schedule(schema_version=1, name=f"fixed{gear}", kind="fixed", fixed={"gear": gear}, min_time_in_gear_s=0.0)
 
 
@@ -82,7 +83,7 @@ def ramp_run(vehicle: Vehicle, alpha_deg: float, accel_mph_per_s: float, gear: i
     """One manual-gear ramp; returns (speed mph, fuel kg/h, pedal) binned on the grid, or a note."""
     t_end = s.top_speed_mph / accel_mph_per_s
     cyc = Cycle(schema_version=1, name="ramp", time_s=[0.0, t_end], speed_mps=[0.0, s.top_speed_mph * MPH])
-    c = compile_run(vehicle, cyc, _fixed(gear), dt_s=s.dt_s, log_rate_hz=20.0, alpha_deg=alpha_deg)
+    c = compile_run(vehicle, cyc, fixed_schedule(gear), dt_s=s.dt_s, log_rate_hz=20.0, alpha_deg=alpha_deg)
     grid = _grid(s)
     try:
         log = simulate(c).log
@@ -107,7 +108,7 @@ def ramp_run(vehicle: Vehicle, alpha_deg: float, accel_mph_per_s: float, gear: i
 def quasi_static_curves(vehicle: Vehicle, alpha_deg: float, s: DeriveSettings) -> RampCurves:
     """Steady operating points: the torque converter in equilibrium, no time simulation."""
     dummy = Cycle(schema_version=1, name="qs", time_s=[0.0, 1.0], speed_mps=[0.0, 0.0])
-    P = compile_run(vehicle, dummy, _fixed(1), alpha_deg=alpha_deg).params
+    P = compile_run(vehicle, dummy, fixed_schedule(1), alpha_deg=alpha_deg).params
     grid = _grid(s)
     v = grid * MPH
     ng = P.gb.ratio.shape[0]

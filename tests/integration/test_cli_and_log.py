@@ -235,7 +235,7 @@ def test_mcap_fallback_writer_writes_what_the_fast_path_writes(tmp_path, monkeyp
     import types
 
     import hdpt.api
-    import hdpt.io.mcap_log as ml
+    import hdpt.io.mcap_writer as ml
 
     monkeypatch.setattr(hdpt.api, "time", types.SimpleNamespace(time_ns=lambda: 1_700_000_000_123_456_789, perf_counter=time.perf_counter))
     # 250 s: three kernel segments (three blocks of rows with events among them), many zstd chunks
@@ -345,7 +345,7 @@ def test_too_little_space_is_detected_before_simulating(tmp_path, monkeypatch, f
 
 
 def test_disk_full_while_writing_leaves_no_files(tmp_path, monkeypatch):
-    import hdpt.io.mcap_log as ml
+    import hdpt.io.mcap_writer as ml
 
     def full(*a, **k):
         raise OSError(28, "No space left on device")
@@ -425,10 +425,10 @@ def test_a_run_without_a_log_imports_neither_mcap_nor_the_job_models(tmp_path):
         code = (
             "import sys; from hdpt import api; "
             f"api.run(api.load_inputs({str(HD16T)!r}, cycle={str(SHORT)!r}), out_dir={str(tmp_path)!r}, write_log={write_log}); "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'mcap' or m == 'hdpt.config.jobs'))"
+            "import json; print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'mcap' or m == 'hdpt.config.jobs')))"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
-        return eval(out.stdout.strip())
+        return json.loads(out.stdout.strip().splitlines()[-1])
 
     assert imported(False) == []
     assert "mcap.writer" in imported(True)
