@@ -1,3 +1,3 @@
-from hdpt.cli import main
+from hdpt.cli import entry
 
-main()
+entry()

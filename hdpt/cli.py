@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import time
+from typing import Any
 
 import click
 
@@ -117,6 +118,30 @@ class Main(click.Group):
             ctx.exit(130)
 
 
+_END_AT_ONCE: list[bool] = []  # set by a command whose work is all written and whose threads are idle when it returns
+
+
+def entry() -> None:
+    """The ``hdpt`` console command (and ``python -m hdpt``): ``main``. After ``hdpt run`` the process
+    then ends at once with the command's exit code (``os._exit``), its output flushed, without
+    Python's teardown of everything loaded (50–80 ms of a 0.65 s run here: numpy, pydantic, the
+    compiled kernel). ``run`` has committed its files when it returns, and its only threads, the log
+    encoder's, are idle. Other commands (pools, servers, a bus) exit the ordinary way."""
+    try:
+        main()
+        code: Any = 0
+    except SystemExit as exc:
+        code = exc.code
+    if not _END_AT_ONCE or not isinstance(code, int):
+        sys.exit(code)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except OSError:  # the ordinary exit reports what cannot be written
+        sys.exit(code)
+    os._exit(code)
+
+
 @click.group(cls=Main)
 @click.version_option(__version__, prog_name="hdpt")
 def main() -> None:
@@ -196,6 +221,7 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
     for p in (out.mcap_path, out.timeseries_path, out.summary_path):
         if p is not None:
             click.echo(f"wrote {p}", err=as_json)
+    _END_AT_ONCE.append(True)
 
 
 class Address(click.ParamType):

@@ -115,17 +115,43 @@ def put_number(buf, pos, x):
                 buf[pos] = 48
                 pos += 1
             return pos
-        p10 = 10 ** (nd - e - 1)
-        pos = _put_digits(buf, pos, m // p10, e + 1)
-        buf[pos] = 46
-        return _put_digits(buf, pos + 1, m % p10, nd - e - 1)
-    p10 = 10 ** (nd - 1)
-    pos = _put_digits(buf, pos, m // p10, 1)
-    if nd > 1:
-        buf[pos] = 46
-        pos = _put_digits(buf, pos + 1, m % p10, nd - 1)
+        return _put_digits_point(buf, pos, m, nd, e + 1)
+    pos = _put_digits_point(buf, pos, m, nd, 1)
     buf[pos] = 101  # 'e'
     return _put_int(buf, pos + 1, e)
+
+
+@inlined
+def _put_literal(buf, pos, lit, lit_off, li):
+    """Copy literal ``li`` (``lit[lit_off[li]:lit_off[li + 1]]``) to ``buf`` at ``pos``; returns the new position.
+
+    The indices are unsigned: with signed ones numba guards every access for a negative index
+    (Python's wraparound), which keeps LLVM from turning the loop into a block copy. A quarter of
+    the encoder's time (0.30 → 0.22 s for the 50 Hz FTP-75 log's 154 MB on one thread here).
+    """
+    a0 = np.uint64(lit_off[li])
+    n = np.uint64(lit_off[li + 1]) - a0
+    p0 = np.uint64(pos)
+    for b in range(n):
+        buf[p0 + b] = lit[a0 + b]
+    return pos + np.int64(n)
+
+
+@inlined
+def _put_digits_point(buf, pos, v, n, whole):
+    """Write v as exactly n digits with a decimal point after the first ``whole`` of them (none if
+    ``whole >= n``); returns the new position. Divides by the constant 10 only."""
+    end = pos + n + (1 if whole < n else 0)
+    p = np.uint64(end)
+    frac = n - whole
+    for i in range(n):
+        if i == frac and frac > 0:
+            p -= np.uint64(1)
+            buf[p] = 46  # '.'
+        p -= np.uint64(1)
+        buf[p] = 48 + v % 10
+        v //= 10
+    return end
 
 
 @inlined
@@ -166,10 +192,7 @@ def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kin
             _put_u64(buf, pos + 23, ns)
             pos += HEADER_BYTES
             for j in range(ch_first[k], ch_first[k + 1]):
-                li = j + k
-                for b in range(lit_off[li], lit_off[li + 1]):
-                    buf[pos] = lit[b]
-                    pos += 1
+                pos = _put_literal(buf, pos, lit, lit_off, j + k)
                 v = rows[r, cols[j]]
                 if not np.isfinite(v):
                     bad += 1
@@ -180,9 +203,6 @@ def encode_rows(rows, time_col, start_ns, seq0, channel_ids, ch_first, cols, kin
                     pos = put_time(buf, pos, v)
                 else:
                     pos = put_number(buf, pos, v)
-            li = ch_first[k + 1] + k
-            for b in range(lit_off[li], lit_off[li + 1]):
-                buf[pos] = lit[b]
-                pos += 1
+            pos = _put_literal(buf, pos, lit, lit_off, ch_first[k + 1] + k)
             _put_u64(buf, start + 1, pos - start - 9)
     return pos, bad

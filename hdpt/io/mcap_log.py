@@ -164,6 +164,8 @@ class RunLog:
         self.channel_ids = np.array(ids, np.int64)
         self.layout = _layout(clutches)
         self.max_row_bytes = int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 24 * len(self.layout[1]))
+        # rows to a chunk: about chunk_bytes of records (a number takes about 9 bytes of JSON)
+        self.batch_rows = max(1, chunk_bytes // int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 9 * len(self.layout[1])))
         sid = self.w.register_schema(name="foxglove.Log", encoding="jsonschema", data=json.dumps(LOG_SCHEMA).encode())
         self.events_channel = self.w.register_channel(topic="/events", message_encoding="json", schema_id=sid)
         self.w.add_metadata("run_config", run_metadata)
@@ -198,17 +200,28 @@ class RunLog:
         if messages:
             self._write_merged(rows, events, messages)
             return
+        if rows.shape[0] == 0:
+            for ev in sorted(events, key=lambda e: e[0]):
+                self.event(*ev)
+            return
+        self._write_block(rows, self._event_records(rows, events))
+
+    def _event_records(self, rows: np.ndarray, events: Sequence[tuple[float, int, str, str]]) -> list[tuple[int, int, bytes]]:
+        """The events among ``rows`` as (index of the row they precede, log time, Message record):
+        an event goes before the rows at or after its time, its log time kept from going back."""
         evs = sorted(events, key=lambda e: e[0])
-        ev_ns = np.array([self._ns(e[0]) for e in evs], np.int64)
+        if not evs:
+            return []
         row_ns = self.start_ns + np.round(rows[:, LOG.time_s] * 1e9).astype(np.int64)
-        # rows before each event go first, then the event (events at a row's time precede it)
-        cuts = np.searchsorted(row_ns, ev_ns, side="left")
-        lo = 0
-        for i, cut in enumerate(cuts.tolist()):
-            self._write_block(rows[lo:cut])
-            lo = max(lo, cut)
-            self.event(*evs[i])
-        self._write_block(rows[lo:])
+        cuts = np.searchsorted(row_ns, np.array([self._ns(e[0]) for e in evs], np.int64), side="left").tolist()
+        out = []
+        last = self.last_ns
+        for (t_s, level, text, name), cut in zip(evs, cuts):
+            ns = max(self._ns(t_s), last, int(row_ns[cut - 1]) if cut > 0 else 0)
+            data = _log_json(ns, level, text, name)
+            out.append((cut, ns, _MESSAGE_HEADER.pack(0x05, 22 + len(data), self.events_channel, 0, ns, ns) + data))
+            last = ns
+        return out
 
     def _write_merged(self, rows: np.ndarray, events: Sequence[tuple[float, int, str, str]], messages: Sequence[tuple[float, int, bytes]]) -> None:
         """Rows, events and messages as one block of records in time order (one encode call for the rows,
@@ -275,21 +288,63 @@ class RunLog:
             raise ValueError(f"{bad} non-finite values in log rows near t = {rows[0, LOG.time_s]:.3f} s")
         return buf[:used].tobytes(), rec_off, np.repeat(rec_ns, nch), np.tile(self.channel_ids, n)
 
-    def _write_block(self, rows: np.ndarray, batch: int = 400) -> None:
-        """Rows in batches of ``batch`` (about a chunk's worth of records at a time). A block of many
-        batches is encoded by two threads ahead of the writer, which meanwhile appends and compresses
-        (the encoder and zstd both run without the GIL): a 50 Hz FTP-75 log's encoding and compression
-        overlap on two cores. Small blocks (``hdpt hil``'s per tick) stay on this thread."""
+    def _encode_chunk(
+        self, rows: np.ndarray, seq0: int, events: Sequence[tuple[int, int, bytes]]
+    ) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray, bytes | None]:
+        """A batch of rows, with the events among them (``_event_records``, row indices within the
+        batch) spliced in, as records, and, for a whole chunk's worth (``batch_rows``), those records
+        compressed (``compress_chunk``; else None). Runs without the GIL but for the splicing."""
+        from hdpt.io.mcap_writer import compress_chunk
+
+        block, offsets, times, cids = self._encode_batch(rows, seq0)
+        if events:
+            nch = len(self.channel_ids)
+            row_at = np.append(offsets[::nch], len(block))  # where each row's records begin, and the end
+            view = memoryview(block)
+            parts: list[bytes | memoryview] = []
+            at, shift = 0, 0
+            shifted = offsets.copy()
+            where, ev_off, ev_ns = [], [], []
+            for cut, ns, record in events:
+                p = int(row_at[cut])
+                parts += [view[at:p], record]
+                at = p
+                where.append(cut * nch)
+                ev_off.append(p + shift)
+                ev_ns.append(ns)
+                shifted[cut * nch :] += len(record)
+                shift += len(record)
+            parts.append(view[at:])
+            block = b"".join(parts)
+            offsets = np.insert(shifted, where, ev_off)
+            times = np.insert(times, where, ev_ns)
+            cids = np.insert(cids, where, self.events_channel)
+        return block, offsets, times, cids, compress_chunk(block) if rows.shape[0] == self.batch_rows else None
+
+    def _write_block(self, rows: np.ndarray, events: Sequence[tuple[int, int, bytes]] = ()) -> None:
+        """Rows (and the events among them, ``_event_records``) in chunks of about ``chunk_bytes``. The
+        chunks of a block of many are encoded and compressed by two threads ahead of the writer, which
+        meanwhile appends them and writes their indexes (the encoder and zstd both run without the
+        GIL): a 50 Hz FTP-75 log's encoding and compression overlap the kernel on two cores. Small
+        blocks stay on this thread."""
+        batch = self.batch_rows
         starts = list(range(0, rows.shape[0], batch))
-        jobs = [(np.ascontiguousarray(rows[b0 : b0 + batch]), self.seq + b0) for b0 in starts]
+        by_batch: list[list[tuple[int, int, bytes]]] = [[] for _ in starts]
+        for cut, ns, record in events:
+            i = min(cut // batch, len(starts) - 1)
+            by_batch[i].append((cut - starts[i], ns, record))
+        jobs = [(np.ascontiguousarray(rows[b0 : b0 + batch]), self.seq + b0, evs) for b0, evs in zip(starts, by_batch)]
         if len(jobs) >= ENCODE_THREADS_MIN_BATCHES:
-            results = _encoder_pool().map(lambda job: self._encode_batch(*job), jobs)
+            results = _encoder_pool().map(lambda job: self._encode_chunk(*job), jobs)
         else:
-            results = (self._encode_batch(*job) for job in jobs)
-        for (sub, _), (block, offsets, times_ns, channel_ids) in zip(jobs, results):
-            self.w.add_records(block, offsets, times_ns, channel_ids)
+            results = (self._encode_chunk(*job) for job in jobs)
+        for (sub, _, _), (block, offsets, times_ns, channel_ids, compressed) in zip(jobs, results):
+            if compressed is None:  # less than a chunk (a block's last rows, hdpt hil's tick): into the current chunk
+                self.w.add_records(block, offsets, times_ns, channel_ids)
+            else:
+                self.w.add_chunk(block, offsets, times_ns, channel_ids, compressed)
             self.seq += sub.shape[0]
-            self.last_ns = max(self.last_ns, int(times_ns[-1]))
+            self.last_ns = max(self.last_ns, int(times_ns.max()))
 
     def finish(self, summary_metadata: dict[str, str] | None = None) -> None:
         if summary_metadata:

@@ -7,6 +7,7 @@ does not import mcap at all.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import mcap.writer as _mcap_writer
@@ -15,9 +16,10 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["ZSTD_LEVEL", "CompressionType", "FastWriter"]
+__all__ = ["ZSTD_LEVEL", "CompressionType", "FastWriter", "compress_chunk"]
 
 ZSTD_LEVEL = 1
+_AHEAD = threading.local()  # the chunk FastWriter.add_chunk is writing on this thread: (its data, compressed)
 
 
 class _ZstdAtLevel:
@@ -34,6 +36,12 @@ class _ZstdAtLevel:
         self._module = module
 
     def compress(self, data: bytes) -> bytes:
+        ahead = getattr(_AHEAD, "chunk", None)  # FastWriter.add_chunk: this chunk's data, compressed by another thread
+        if ahead is not None:
+            _AHEAD.chunk = None
+            raw, packed = ahead
+            if raw == data:
+                return packed
         return self._module.compress(data, level=ZSTD_LEVEL)
 
     def __getattr__(self, name: str) -> Any:
@@ -63,6 +71,15 @@ class _BlockMessageIndex(MessageIndex):
         stream.write4(entries.shape[0] * 16)
         stream.write(entries.astype("<u8").tobytes())
         stream.finish_record()
+
+
+def compress_chunk(data: bytes) -> bytes | None:
+    """A chunk's records compressed as the writer would (zstd at ``ZSTD_LEVEL``), for
+    ``FastWriter.add_chunk``; runs without the GIL, so on any thread. None without zstandard."""
+    module = getattr(_mcap_writer, "zstandard", None)
+    if isinstance(module, _ZstdAtLevel):
+        module = module._module
+    return None if module is None else module.compress(data, level=ZSTD_LEVEL)
 
 
 class FastWriter(Writer):
@@ -120,3 +137,26 @@ class FastWriter(Writer):
             else:  # the library's own index, begun by add_message in this chunk
                 idx.records.extend((int(a), int(b)) for a, b in block_entries.tolist())
         self._Writer__maybe_finalize_chunk()
+
+    def add_chunk(self, block: bytes, offsets: np.ndarray, times_ns: np.ndarray, channel_ids: np.ndarray, compressed: bytes | None) -> None:
+        """Records (as for ``add_records``) that make one chunk of their own, already compressed by
+        ``compress_chunk`` on another thread: the writer's thread then only appends and indexes them, so
+        compression runs beside it (on two cores, the encoder threads compress while the writer writes).
+
+        The chunk is the library's own: its ``__finalize_chunk`` writes the chunk, its CRC and indexes
+        and, when it asks for the data compressed, gets ``compressed`` if the data is exactly ``block``
+        (``_ZstdAtLevel.compress``). What the chunk builder holds already goes first, as a chunk of its
+        own. If the data differs (schema or channel records still pending before the block) or the
+        internals are missing, the data is compressed as usual: the file is the same, only slower to write.
+        """
+        finalize = getattr(self, "_Writer__finalize_chunk", None)
+        if finalize is None or compressed is None:
+            self.add_records(block, offsets, times_ns, channel_ids)
+            return
+        finalize()
+        _AHEAD.chunk = (block, compressed)
+        try:
+            self.add_records(block, offsets, times_ns, channel_ids)
+            finalize()
+        finally:
+            _AHEAD.chunk = None

@@ -434,6 +434,31 @@ def test_a_run_without_a_log_imports_neither_mcap_nor_the_job_models(tmp_path):
     assert "mcap.writer" in imported(True)
 
 
+def test_the_console_command_ends_a_run_at_once_with_its_output_whole(tmp_path):
+    """``hdpt run`` through the console entry (``hdpt.cli.entry``) ends without Python's teardown (an
+    exit handler does not run) once its output is flushed: a piped stdout still holds the whole table
+    and the summary is complete (mutations: not asking for the quick end, or not flushing, fail it).
+    Other commands end the ordinary way."""
+    import subprocess
+    import sys
+
+    def command(*args: str) -> subprocess.CompletedProcess:
+        code = (
+            "import atexit, sys; atexit.register(lambda: print('teardown ran', file=sys.stderr)); "
+            f"sys.argv = ['hdpt', *{list(args)!r}]; from hdpt.cli import entry; entry()"
+        )
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+
+    r = command("run", str(HD16T), "--cycle", str(SHORT), "--no-log", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "teardown ran" not in r.stderr
+    assert "fuel" in r.stdout and r.stdout.rstrip().endswith(".summary.json")
+    assert json.loads(next(tmp_path.glob("*.summary.json")).read_text())["shift_count"] > 0
+    bad = command("run", str(tmp_path / "missing.yaml"), "--out", str(tmp_path))
+    assert bad.returncode == 2 and "teardown ran" in bad.stderr  # an error exits the ordinary way
+    assert "teardown ran" in command("validate", str(HD16T)).stderr
+
+
 def _last_write_fails(monkeypatch):
     """The log file's last write (the flush when it is closed) fails, as under a file-size limit."""
     import hdpt.io.run_files as rf

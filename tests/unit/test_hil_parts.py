@@ -221,9 +221,10 @@ def test_fd_frames_a_driver_that_fails_anyhow_and_address_clashes_are_refused(mo
 
 
 def test_a_block_encoded_on_threads_is_the_file_written_row_block_by_row_block(monkeypatch):
-    """RunLog encodes a block of many batches on two threads ahead of the writer; the file must be
-    byte for byte the one the same rows make on this thread (mutation: a batch's sequence number
-    or order off by one fails it)."""
+    """RunLog encodes and compresses a block of many chunks on two threads ahead of the writer, with the
+    events spliced in among the rows; the file must be byte for byte the one the same rows make on
+    this thread (mutation: a batch's sequence number or order off by one fails it), and the event must
+    sit between the rows before and after its time."""
     from hdpt.io import mcap_log
 
     rng = np.random.default_rng(3)
@@ -233,14 +234,49 @@ def test_a_block_encoded_on_threads_is_the_file_written_row_block_by_row_block(m
     def write(threads: bool) -> bytes:
         monkeypatch.setattr(mcap_log, "ENCODE_THREADS_MIN_BATCHES", 4 if threads else 10**9)
         calls = []
-        real = mcap_log.RunLog._encode_batch
-        monkeypatch.setattr(mcap_log.RunLog, "_encode_batch", lambda self, r, s: calls.append(threading.current_thread().name) or real(self, r, s))
+        real = mcap_log.RunLog._encode_chunk
+        monkeypatch.setattr(mcap_log.RunLog, "_encode_chunk", lambda self, *a: calls.append(threading.current_thread().name) or real(self, *a))
         buf = io.BytesIO()
         log = RunLog(buf, start_ns=10**18, clutches=("A",), config={}, run_metadata={}, chunk_bytes=64 * 1024)
         log.write_rows(rows, [(12.345, INFO, "shift", "gearbox")])
         log.finish()
-        # the 617 rows before the event are two batches (this thread), the 2,383 after it six (threads)
-        assert sum(n.startswith("hdpt-log-encode") for n in calls) == (6 if threads else 0) and len(calls) == 8
+        n_chunks = -(-3000 // log.batch_rows)
+        assert n_chunks >= 8
+        assert sum(n.startswith("hdpt-log-encode") for n in calls) == (n_chunks if threads else 0) and len(calls) == n_chunks
         return buf.getvalue()
 
-    assert write(True) == write(False)
+    data = write(True)
+    assert data == write(False)
+    order = [(ch.topic, m.log_time) for _, ch, m in make_reader(io.BytesIO(data)).iter_messages(log_time_order=False)]
+    at = [i for i, (topic, _) in enumerate(order) if topic == "/events"]
+    assert len(at) == 1
+    t_event = order[at[0]][1]
+    assert t_event == 10**18 + 12_345_000_000
+    assert all(t < t_event for _, t in order[: at[0]]) and all(t > t_event for _, t in order[at[0] + 1 :])
+    assert _indexed_messages(data) == 3000 * len(log_channels_of(data)) + 1
+
+
+def log_channels_of(data: bytes) -> set[int]:
+    return {ch.id for ch in make_reader(io.BytesIO(data)).get_summary().channels.values() if ch.topic != "/events"}
+
+
+def _indexed_messages(data: bytes) -> int:
+    """Every message index entry of every chunk points at a Message record of its channel and log time
+    (what a reader seeking through the indexes relies on); returns the count of entries."""
+    import struct
+
+    import zstandard
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    n = 0
+    chunk = b""
+    for record in StreamReader(io.BytesIO(data), skip_magic=False, emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            chunk = zstandard.ZstdDecompressor().decompress(record.data, max_output_size=record.uncompressed_size)
+        elif isinstance(record, MessageIndex):
+            for t, off in record.records:
+                opcode, _, cid, _, log_time = struct.unpack_from("<BQHIQ", chunk, off)
+                assert (opcode, cid, log_time) == (0x05, record.channel_id, t)
+                n += 1
+    return n

@@ -209,6 +209,74 @@ def test_fastwriter_bulk_path_writes_what_the_library_writes(monkeypatch):
     assert reader.get_summary().statistics.message_count == n
 
 
+def test_a_chunk_compressed_ahead_is_the_chunk_the_library_writes(monkeypatch):
+    """FastWriter.add_chunk takes a block compressed on another thread (compress_chunk): the file is
+    byte for byte the library's, with the pending message as a chunk of its own before it, and the
+    writer's thread compresses only that pending chunk (mutation: ignoring the block compressed ahead
+    compresses twice)."""
+    import mcap.writer
+    from mcap.writer import CompressionType, Writer
+
+    from hdpt.io.mcap_writer import FastWriter, compress_chunk
+
+    n = 60
+    times = 2_000_000_000 + 10_000_000 * np.arange(n + 1, dtype=np.int64)
+
+    def write(bulk: bool) -> tuple[bytes, int]:
+        out = io.BytesIO()
+        w = (FastWriter if bulk else Writer)(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="/t", message_encoding="json", schema_id=sid)
+        w.add_message(cid, log_time=int(times[0]), data=b'{"first":1}', publish_time=int(times[0]))
+        cids = np.full(n, cid, np.int64)
+        block, offsets = _records(cids, times[1:])
+        calls = []
+        real = mcap.writer.zstandard._module
+        spy = type("Spy", (), {"compress": staticmethod(lambda d, level: calls.append(len(d)) or real.compress(d, level=level))})
+        if bulk:
+            packed = compress_chunk(block)
+            with monkeypatch.context() as m:
+                m.setattr(mcap.writer.zstandard, "_module", spy)
+                w.add_chunk(block, offsets, times[1:], cids, packed)
+        else:
+            w.flush()
+            with monkeypatch.context() as m:
+                m.setattr(mcap.writer.zstandard, "_module", spy)
+                for seq, t in enumerate(times[1:].tolist()):
+                    w.add_message(cid, log_time=t, data=b'{"x":%d}' % seq, publish_time=t, sequence=seq)
+                w.flush()
+        w.finish()
+        return out.getvalue(), len(calls)
+
+    (library, _), (bulk, compressed_on_writer) = write(False), write(True)
+    assert bulk == library
+    assert compressed_on_writer == 1  # the pending first message's chunk; the block's came compressed
+
+
+def test_a_chunk_compressed_ahead_is_not_used_when_other_records_precede_it():
+    """Schemas and channels still in the chunk builder (no message yet) go into the block's chunk, so
+    its data is no longer the block compressed ahead: it is compressed as usual. Given a wrong
+    compressed block on purpose, the file must still read back whole (mutation: using what was
+    compressed ahead without comparing the data fails it)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    from hdpt.io.mcap_writer import FastWriter
+
+    out = io.BytesIO()
+    w = FastWriter(out, compression=CompressionType.ZSTD)
+    w.start(profile="", library="test")
+    sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/t", message_encoding="json", schema_id=sid)
+    times = 10**9 + np.arange(5, dtype=np.int64)
+    block, offsets = _records(np.full(5, cid), times)
+    w.add_chunk(block, offsets, times, np.full(5, cid, np.int64), b"not the block compressed")
+    w.finish()
+    got = [m.data for _, _, m in make_reader(io.BytesIO(out.getvalue())).iter_messages()]
+    assert got == [b'{"x":%d}' % k for k in range(5)]
+
+
 # ----------------------------------------------------------------------------- hdpt.units
 
 PAIRS = [
