@@ -6,7 +6,11 @@ worktree, warms both sides' compiled-code caches, then runs ROUNDS rounds of, on
 `hdpt run vehicles/hd16t.yaml --no-log`, the same with its 50 Hz log, and `hdpt plot` of that log.
 It prints each command's median and fastest wall time per side.
 
-    python bench/bench_against.py b0fc885 [--rounds 7]
+    python bench/bench_against.py b0fc885 [--rounds 7] [--aot]
+
+With ``--aot`` the other side's ahead-of-time kernel is built into its worktree first (about a
+minute), so that both sides run as an installed hdpt does; this side's is the checkout's own (build
+it with ``python -m hdpt._aot_build hdpt``). Without it, a side with no built kernel runs numba's JIT.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rev", help="the commit to compare against (any git revision)")
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--aot", action="store_true", help="build the other side's ahead-of-time kernel first")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         other = Path(tmp) / "other"
@@ -44,6 +49,8 @@ def main() -> None:
             for name, tree in (("this", ROOT), ("other", other)):
                 env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
                 env |= {"PYTHONPATH": str(tree), "HDPT_CACHE_DIR": str(Path(tmp) / f"cache-{name}")}
+                if a.aot and name == "other":
+                    subprocess.run([sys.executable, "-m", "hdpt._aot_build", "hdpt"], cwd=tree, env=env, check=True, capture_output=True)
                 out = Path(tmp) / f"runs-{name}"
                 timed(tree, env, ["run", "vehicles/hd16t.yaml", "--out", str(out)])  # compiles into its cache
                 timed(tree, env, ["plot", str(out / f"{STEM}.mcap"), "--out", str(Path(tmp) / f"plots-{name}")])
@@ -57,7 +64,7 @@ def main() -> None:
                     times[name]["plot"].append(timed(tree, env, ["plot", str(out / f"{STEM}.mcap"), "--out", plots]))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, capture_output=True)
-    result: dict = {"bench": "against", "rev": a.rev, "rounds": a.rounds}
+    result: dict = {"bench": "against", "rev": a.rev, "rounds": a.rounds, "aot": a.aot}
     for name, per in times.items():
         for cmd, ts in per.items():
             result[f"{name}_{cmd}_median_s"] = round(statistics.median(ts), 3)
