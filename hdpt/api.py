@@ -22,7 +22,7 @@ from hdpt.compile import DT_LONG_S, compile_run
 from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
 from hdpt.config.yaml_io import with_lines
 from hdpt.errors import ConfigError, Interrupted, OutputError, SimulationFault, UsageError
-from hdpt.io.mcap_log import INFO, WARNING, flatten
+from hdpt.io.events import INFO, WARNING, flatten
 from hdpt.io.run_files import RunFiles
 from hdpt.sim import kernel as K
 from hdpt.sim.params import Compiled

@@ -22,7 +22,10 @@ import numpy as np
 
 from hdpt import __version__, _aot
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
+from hdpt.io.events import FATAL, INFO, WARNING, flatten
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
+
+__all__ = ["CHANNELS", "FATAL", "INFO", "LOG_SCHEMA", "WARNING", "RunLog", "flatten"]
 
 ENCODE_THREADS_MIN_BATCHES = 4  # blocks of at least this many batches are encoded on threads (RunLog._write_block)
 _POOL: list[ThreadPoolExecutor] = []
@@ -72,7 +75,6 @@ LOG_SCHEMA = {
         "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
     },
 }
-INFO, WARNING, FATAL = 2, 3, 5
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel id, sequence, log and publish time
 
 
@@ -350,17 +352,3 @@ class RunLog:
         if summary_metadata:
             self.w.add_metadata("run_summary", summary_metadata)
         self.w.finish()
-
-
-def flatten(d: dict, prefix: str = "") -> dict[str, str]:
-    """Nested dict -> flat {"a.b": "value"} of strings (MCAP metadata values are strings)."""
-    out: dict[str, str] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(flatten(v, key + "."))
-        elif isinstance(v, float):
-            out[key] = f"{v:.10g}"
-        else:
-            out[key] = str(v)
-    return out

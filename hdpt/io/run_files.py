@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from hdpt.errors import OutputError
 from hdpt.io import atomic
-from hdpt.io.mcap_log import FATAL, RunLog
+from hdpt.io.events import FATAL
+
+if TYPE_CHECKING:
+    from hdpt.io.mcap_log import RunLog
 
 LOG_BYTES_PER_ROW = 265  # measured: 24.6 MB for FTP-75's 93,700 rows at 50 Hz (zstd)
 
@@ -53,6 +56,8 @@ class RunFiles:
             return None
         self._tmp_log = atomic.temp_path(self.mcap_path)
         self._stream = self._tmp_log.open("wb")
+        from hdpt.io.mcap_log import RunLog
+
         self.log = RunLog(self._stream, **run_log_args)
         return self.log
 

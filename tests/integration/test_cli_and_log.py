@@ -416,8 +416,8 @@ def test_a_run_imports_no_scipy_linalg(tmp_path):
 
 def test_a_run_without_a_log_imports_neither_mcap_nor_the_job_models(tmp_path):
     """``--no-log`` never opens an MCAP file, so the mcap library (hdpt.io.mcap_writer imports it when a log is
-    first opened) stays unimported, as do the batch job file's models (hdpt.config.kinds); a run with its log
-    imports mcap."""
+    first opened) and hdpt's log writer (hdpt.io.mcap_log, with its encoder's thread pool) stay unimported, as do
+    the batch job file's models (hdpt.config.kinds); a run with its log imports both."""
     import subprocess
     import sys
 
@@ -425,13 +425,13 @@ def test_a_run_without_a_log_imports_neither_mcap_nor_the_job_models(tmp_path):
         code = (
             "import sys; from hdpt import api; "
             f"api.run(api.load_inputs({str(HD16T)!r}, cycle={str(SHORT)!r}), out_dir={str(tmp_path)!r}, write_log={write_log}); "
-            "import json; print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'mcap' or m == 'hdpt.config.jobs')))"
+            "import json; print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'mcap' or m in ('hdpt.config.jobs', 'hdpt.io.mcap_log'))))"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     assert imported(False) == []
-    assert "mcap.writer" in imported(True)
+    assert {"mcap.writer", "hdpt.io.mcap_log"} <= set(imported(True))
 
 
 def test_the_console_command_ends_a_run_at_once_with_its_output_whole(tmp_path):
