@@ -25,7 +25,7 @@ class Progress:
         self.t0 = time.monotonic()
         self.delay_s = delay_s
         self.shown = False
-        self.enabled = sys.stderr.isatty()
+        self.enabled = sys.stderr is not None and sys.stderr.isatty()  # None: standard error closed (`2>&-`)
 
     def __call__(self, done: float, total: float) -> None:
         if not self.enabled or time.monotonic() - self.t0 < self.delay_s:
@@ -126,18 +126,21 @@ def entry() -> None:
     then ends at once with the command's exit code (``os._exit``), its output flushed, without
     Python's teardown of everything loaded (50–80 ms of a 0.65 s run here: numpy, pydantic, the
     compiled kernel). ``run`` has committed its files when it returns, and its only threads, the log
-    encoder's, are idle. Other commands (pools, servers, a bus) exit the ordinary way."""
+    encoder's, are idle. Exit handlers (``atexit``) do not run then; under a profiler, coverage or a
+    debugger (``sys.getprofile``, ``sys.gettrace``) the process exits the ordinary way, as do the other
+    commands (pools, servers, a bus) and a run that fails. Code that embeds hdpt calls ``hdpt.api``."""
     try:
         main()
         code: Any = 0
     except SystemExit as exc:
         code = exc.code
-    if not _END_AT_ONCE or not isinstance(code, int):
-        sys.exit(code)
+    if not _END_AT_ONCE or not isinstance(code, int) or sys.gettrace() is not None or sys.getprofile() is not None:
+        sys.exit(code)  # a profiler, coverage or a debugger writes its results in the ordinary teardown
     try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except OSError:  # the ordinary exit reports what cannot be written
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:  # None: the descriptor was closed when the process started (`>&-`)
+                stream.flush()
+    except (OSError, ValueError):  # the ordinary exit reports what cannot be written
         sys.exit(code)
     os._exit(code)
 
@@ -152,7 +155,7 @@ def main() -> None:
 def _say_compiling(why: str) -> None:
     """Said once, on a terminal, when numba's JIT is about to serve with an empty cache (the run
     compiles first, silently, for about a minute)."""
-    if sys.stderr.isatty() and _jit_cache.looks_cold():
+    if sys.stderr is not None and sys.stderr.isatty() and _jit_cache.looks_cold():
         click.echo(f"hdpt: {why}; compiling the kernel with numba's JIT (about a minute, once: it is cached)", err=True)
 
 

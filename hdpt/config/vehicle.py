@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -421,6 +422,9 @@ class ShiftProfiles(Spec):
     )
 
 
+_CLUTCH_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}")
+
+
 class Gearbox(Spec):
     """Automatic gearbox: clutches, gears (in order 1, 2, ...) and shift timing."""
 
@@ -432,6 +436,13 @@ class Gearbox(Spec):
 
     @model_validator(mode="after")
     def _check(self):
+        for name in self.clutches:
+            if not _CLUTCH_NAME.fullmatch(name):
+                raise at_key(
+                    "clutches",  # the mapping's line: a name with a dot or a bracket would not read back as a key path
+                    f"clutch name {name!r}: a clutch name is a letter followed by up to 15 letters, digits or underscores "
+                    "(it names fields of the log: JSON keys, table columns like CH.pressure_pa)",
+                )
         line = self.shift.line_pressure_bar
         for kind in SHIFT_TYPES:
             prof = getattr(self.shift_profiles, kind)

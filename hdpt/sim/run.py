@@ -146,6 +146,9 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
                 raise fault(c, status, k, x, s)
             bad = nonfinite_fault(c, x, s, acc, log, P.t0_s + k1 * P.dt_s)
             if bad is not None:
+                # the kernel ran on to the segment's end: its rows and events after the fault are not delivered
+                n = int(s[S.n_events])
+                s[S.n_events] = ev_done + int(np.searchsorted(ev[ev_done:n, 0], bad[1].time_s, side="right"))
                 deliver(log[: bad[0]])
                 if behind is not None:
                     behind.drain()

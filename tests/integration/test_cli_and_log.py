@@ -135,7 +135,13 @@ def test_a_nan_in_a_piston_is_a_fault_named_by_the_state(tmp_path):
     (log,) = tmp_path.iterdir()
     assert log.name.endswith(".fault.mcap")
     with log.open("rb") as f:
-        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/vehicle"])) > 0
+        reader = make_reader(f)
+        assert sum(1 for _ in reader.iter_messages(topics=["/vehicle"])) > 0
+        events = [(m.log_time, json.loads(m.data)) for _, _, m in reader.iter_messages(topics=["/events"])]
+    # nothing the kernel did after the fault (it ran on to the segment's end) is in the log; FATAL is at the fault
+    t_fault_ns = 946_684_800 * 10**9 + round(e.value.time_s * 1e9)
+    assert events[-1][1]["level"] == 5 and events[-1][0] == t_fault_ns
+    assert all(t <= t_fault_ns for t, _ in events)
 
 
 def test_interrupt_leaves_no_files(tmp_path):
@@ -439,6 +445,7 @@ def test_the_console_command_ends_a_run_at_once_with_its_output_whole(tmp_path):
     exit handler does not run) once its output is flushed: a piped stdout still holds the whole table
     and the summary is complete (mutations: not asking for the quick end, or not flushing, fail it).
     Other commands end the ordinary way."""
+    import shlex
     import subprocess
     import sys
 
@@ -457,6 +464,41 @@ def test_the_console_command_ends_a_run_at_once_with_its_output_whole(tmp_path):
     bad = command("run", str(tmp_path / "missing.yaml"), "--out", str(tmp_path))
     assert bad.returncode == 2 and "teardown ran" in bad.stderr  # an error exits the ordinary way
     assert "teardown ran" in command("validate", str(HD16T)).stderr
+    # standard output closed from the start (sys.stdout is None): still exit 0, the summary written
+    argv = ["hdpt", "run", str(HD16T), "--cycle", str(SHORT), "--no-log", "--out", str(tmp_path / "closed")]
+    code = f"import sys; sys.argv = {argv!r}; from hdpt.cli import entry; entry()"
+    closed = subprocess.run(f"{sys.executable} -c {shlex.quote(code)} >&-", shell=True, capture_output=True, text=True, cwd=ROOT)
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr
+    assert list((tmp_path / "closed").glob("*.summary.json"))
+    argv[-1] = str(tmp_path / "closed-stderr")  # standard error closed: the progress bar and warnings have nowhere to go
+    code = f"import sys; sys.argv = {argv!r}; from hdpt.cli import entry; entry()"
+    no_err = subprocess.run(f"{sys.executable} -c {shlex.quote(code)} 2>&-", shell=True, capture_output=True, text=True, cwd=ROOT)
+    assert no_err.returncode == 0 and "fuel" in no_err.stdout
+    assert list((tmp_path / "closed-stderr").glob("*.summary.json"))
+    # under a profiler the ordinary exit runs, so the profile is written
+    prof = tmp_path / "run.prof"
+    profiled = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cProfile",
+            "-o",
+            str(prof),
+            "-m",
+            "hdpt",
+            "run",
+            str(HD16T),
+            "--cycle",
+            str(SHORT),
+            "--no-log",
+            "--out",
+            str(tmp_path / "prof"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert profiled.returncode == 0 and prof.stat().st_size > 0, profiled.stderr
 
 
 def _last_write_fails(monkeypatch):

@@ -115,6 +115,8 @@ BAD = [
     Bad(
         "time backwards", "schema_version: 1\nname: back\ntime_s: [0, 1, 3, 2]\nspeed_mps: [0, 1, 2, 3]\n", "time_s[3]", "time runs backwards", 3, kind="cycle"
     ),
+    # a clutch's name becomes JSON keys and table columns of the log (a quote would break the JSON)
+    Bad("clutch name", _edit("\n    CH:\n", "\n    'C\"H':\n"), "gearbox.clutches", "clutch name 'C\"H': a clutch name is a letter", "  clutches:"),
     Bad("no such file", None, None, "file does not exist", None),
 ]
 
