@@ -129,6 +129,11 @@ def channel_metadata(topic: str, clutches: tuple[str, ...], run_metadata: dict[s
     return {"rate_hz": run_metadata.get("log_rate_hz", ""), "units": json.dumps(units, ensure_ascii=False)}
 
 
+def _message_header(channel_id: int, seq: int, ns: int, n_data: int) -> bytes:
+    """The header of an MCAP Message record (``HEADER_BYTES``) whose data is ``n_data`` bytes, stamped ``ns``."""
+    return _MESSAGE_HEADER.pack(0x05, HEADER_BYTES - 9 + n_data, channel_id, seq, ns, ns)
+
+
 def _log_json(ns: int, level: int, message: str, name: str) -> bytes:
     """An event as a foxglove.Log message (``LOG_SCHEMA``), stamped ``ns``."""
     msg = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level, "message": message, "name": name, "file": "", "line": 0}
@@ -165,9 +170,10 @@ class RunLog:
             ids.append(self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid, metadata=channel_metadata(topic, clutches, run_metadata)))
         self.channel_ids = np.array(ids, np.int64)
         self.layout = _layout(clutches)
-        self.max_row_bytes = int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 24 * len(self.layout[1]))
-        # rows to a chunk: about chunk_bytes of records (a number takes about 9 bytes of JSON)
-        self.batch_rows = max(1, chunk_bytes // int(len(ids) * HEADER_BYTES + self.layout[4][-1] + 9 * len(self.layout[1])))
+        # a row's records: the headers and keys, and its numbers at most 24 bytes each (about 9 as JSON)
+        fixed_bytes, n_numbers = int(len(ids) * HEADER_BYTES + self.layout[4][-1]), len(self.layout[1])
+        self.max_row_bytes = fixed_bytes + 24 * n_numbers
+        self.batch_rows = max(1, chunk_bytes // (fixed_bytes + 9 * n_numbers))  # rows to a chunk of about chunk_bytes
         sid = self.w.register_schema(name="foxglove.Log", encoding="jsonschema", data=json.dumps(LOG_SCHEMA).encode())
         self.events_channel = self.w.register_channel(topic="/events", message_encoding="json", schema_id=sid)
         self.w.add_metadata("run_config", run_metadata)
@@ -221,7 +227,7 @@ class RunLog:
         for (t_s, level, text, name), cut in zip(evs, cuts):
             ns = max(self._ns(t_s), last, int(row_ns[cut - 1]) if cut > 0 else 0)
             data = _log_json(ns, level, text, name)
-            out.append((cut, ns, _MESSAGE_HEADER.pack(0x05, 22 + len(data), self.events_channel, 0, ns, ns) + data))
+            out.append((cut, ns, _message_header(self.events_channel, 0, ns, len(data)) + data))
             last = ns
         return out
 
@@ -254,7 +260,6 @@ class RunLog:
         ends = np.append(offsets[1:], len(block)).tolist()
         row_off, row_cid = offsets.tolist(), cids.tolist()
         view = memoryview(block)
-        pack = _MESSAGE_HEADER.pack
         pieces: list[bytes | memoryview] = []
         offs, chs = [], []
         at = 0
@@ -267,7 +272,7 @@ class RunLog:
                 at += ends[j] - row_off[j]
             else:  # a message: its record header (the sequence number in the final order), then its data
                 data, cid, ns = data_of[i], cid_of[i], ns_of[i]
-                pieces.append(pack(0x05, 22 + len(data), cid, self.seq, ns, ns))
+                pieces.append(_message_header(cid, self.seq, ns, len(data)))
                 pieces.append(data)
                 chs.append(cid)
                 at += HEADER_BYTES + len(data)
