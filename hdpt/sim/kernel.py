@@ -493,7 +493,7 @@ def drive_locked(P, x, s, ev, t, dt, g_cap, t_e, t_t, t_aux, f_grade, f_roll, f_
     return v_new, g_sp * v_new, fric, acc_v, t_in, t_go, f_w, ratio, t_drive
 
 
-@compiled
+@inlined
 def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_brake, implicit):
     """7b. Drive through the slipping on-coming clutches; lock when the slip crosses zero and the gear can hold.
 
@@ -571,7 +571,7 @@ def drive_slipping(P, x, s, ev, t, dt, g_cap, t_t, f_grade, f_roll, f_aero, f_br
     return v_new, w_t_new, fric, acc_v, t_cl, t_go, f_w, ratio, t_cl, slip, p_clutch, e_clutch, e_snap, v_mid, t_t
 
 
-@compiled
+@inlined
 def engine_speed_implicit(P, x, s, dt, t_e, t_aux, governing):
     """8a. Long steps, converter open: the engine speed at the step's end by backward Euler.
 
@@ -931,7 +931,7 @@ def quiet(P, x, s, w, t):
     return not shift_ahead(P, x, s, w, m * P.dt_s, t)
 
 
-@compiled
+@inlined
 def shift_ahead(P, x, s, w, horizon_s, t):
     """Would the shift controller command a shift within ``horizon_s``? Asked with the speeds
     extrapolated by the last step's acceleration, so that a shift starts on the fine step where its
