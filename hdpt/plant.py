@@ -263,6 +263,9 @@ class Plant:
             raise self.fault
         bad = nonfinite_fault(self.compiled, self.x, self.s, self.acc, log, self.P.t0_s + k1 * self.P.dt_s)
         if bad is not None:  # a NaN or inf the kernel does not check at each step (hdpt.sim.run.nonfinite_fault)
+            # the kernel ran on to the call's end: its events after the fault are dropped, as hdpt run's are
+            n = int(self.s[S.n_events])
+            self.s[S.n_events] = self._ev_done + int(np.searchsorted(self.ev[self._ev_done : n, 0], bad[1].time_s, side="right"))
             self._deliver(log[: bad[0]], force=True)
             self.k = k1
             self.fault = bad[1]

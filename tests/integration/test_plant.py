@@ -11,7 +11,7 @@ from hdpt.api import load_inputs, run
 from hdpt.compile import compile_run
 from hdpt.errors import UsageError
 from hdpt.plant import Measurement, Plant, ReferenceController, Requests, run_split
-from hdpt.sim.layout import LOG, M, S, X
+from hdpt.sim.layout import LOG, XC, M, S, X
 from hdpt.sim.params import Compiled
 from hdpt.sim.run import simulate
 
@@ -53,6 +53,35 @@ def test_a_nan_in_a_piston_stops_the_plant_with_a_fault(tmp_path):
     assert 50 < e.value.time_s < 70
     with pytest.raises(UsageError, match="stopped with a fault"):
         plant.step()
+
+
+def test_a_nan_fault_keeps_no_event_from_after_it():
+    """A tick runs on past a NaN the kernel does not check at each step (to the tick's end); the events it raised
+    after the fault are dropped, as ``hdpt run`` drops a segment's: the result ends at the fault. The NaN is put
+    into an idle clutch's piston at the start of a 100 ms tick in which the kernel raises an event."""
+    from hdpt.errors import SimulationFault
+    from hdpt.sim.kernel import N_X, N_XC
+
+    inputs = load_inputs(VEH, cycle="nycc")
+    c = compile_run(inputs.vehicle, inputs.cycle, inputs.schedule, dt_s=1e-3, log_rate_hz=100.0)
+    healthy = run_split(Plant(c, tick_s=0.1, inputs=inputs)).result.events
+    t_ev = next(t for t in healthy[3:, 0] if t % 0.1 > 0.02)  # an event well inside a tick, after three others
+    k_poison = int(t_ev / 0.1) * 100
+    plant = Plant(c, tick_s=0.1, inputs=inputs)
+    idle = next(i for i in range(len(c.clutch_names)) if plant.x[N_X + N_XC * i + XC.piston_pos] == 0.0)
+    real = plant._run_segment
+
+    def poisoned(P, x, s, acc, k0, k1, *rest):
+        if k0 == k_poison:
+            x[N_X + N_XC * idle + XC.piston_pos] = np.nan
+        return real(P, x, s, acc, k0, k1, *rest)
+
+    plant._run_segment = poisoned
+    with pytest.raises(SimulationFault) as e:
+        run_split(plant)
+    assert e.value.kind == "nan" and e.value.time_s == pytest.approx(k_poison * 1e-3)
+    ev = plant.result().events
+    assert ev.shape[0] >= 3 and ev[:, 0].max() <= e.value.time_s < t_ev  # the events before it kept, none after
 
 
 def test_split_at_1ms_equals_the_fused_kernel():
