@@ -10,6 +10,11 @@ FASTSim 3.1 runs the same cycle in its own interpreter (``bench/bench_fastsim.py
 each timed adaptive run, and a FASTSim line follows each adaptive one with the throughput ratio hdpt /
 FASTSim by the medians, by the fastest runs, and as the median of the ratios of neighbouring pairs (the
 figure least moved by this machine's load changing between minutes).
+
+The kernel runs as ``hdpt run`` runs it (``hdpt._aot.call``): the ahead-of-time extension when it was built
+from these sources (``pip install .``, or ``python -m hdpt._aot_build hdpt`` in a checkout), else numba's
+JIT, whose first call compiles for about a minute. Each line says which (``kernel``). The script
+imports the hdpt of the checkout it sits in.
 """
 
 from __future__ import annotations
@@ -17,18 +22,21 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from hdpt.compile import compile_run
-from hdpt.config import load_cycle, load_schedule, load_vehicle
-from hdpt.sim import kernel as K
-from hdpt.sim.layout import A, S, log_width
-from hdpt.sim.run import EVENT_CAPACITY, initial_state
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the checkout this script sits in, not whichever hdpt is installed
+
+import numpy as np  # noqa: E402
+
+from hdpt import _aot  # noqa: E402
+from hdpt.compile import compile_run  # noqa: E402
+from hdpt.config import load_cycle, load_schedule, load_vehicle  # noqa: E402
+from hdpt.sim import kernel as K  # noqa: E402
+from hdpt.sim.layout import A, S, log_width  # noqa: E402
+from hdpt.sim.run import EVENT_CAPACITY, initial_state  # noqa: E402
 
 
 def bench(vehicle, cycle, schedule, *, dt_ms: float, adaptive: bool, dt_long_ms: float, repeat: int, log_rate_hz: float, partner=None) -> dict:
@@ -44,7 +52,7 @@ def bench(vehicle, cycle, schedule, *, dt_ms: float, adaptive: bool, dt_long_ms:
         ev = np.zeros((EVENT_CAPACITY, K.EV_COLS))
         w = np.zeros(log_width(len(c.clutch_names)))
         t0 = time.perf_counter()
-        status = K.run_segment(P, x, s, acc, 0, c.n_steps, log, ev, w)
+        status = _aot.call(K.run_segment, P, x, s, acc, 0, c.n_steps, log, ev, w)  # as hdpt run calls it
         times.append(time.perf_counter() - t0)
         assert status == K.OK, status
         if partner is not None and _i > 0:
@@ -52,25 +60,29 @@ def bench(vehicle, cycle, schedule, *, dt_ms: float, adaptive: bool, dt_long_ms:
     med = statistics.median(times[1:])
     sim_s = c.n_steps * P.dt_s
     extra = {"times_s": times[1:], "partner_times_s": partner_times} if partner is not None else {}
-    return extra | {
-        "bench": "kernel",
-        "mode": "adaptive" if adaptive else "fixed",
-        "cycle": cycle.name,
-        "dt_ms": dt_ms,
-        "dt_long_ms": dt_long_ms if adaptive else None,
-        "fine_steps": c.n_steps,
-        "kernel_steps": int(s[S.steps]),
-        "log_rate_hz": log_rate_hz,
-        "median_s": round(med, 5),
-        "min_s": round(min(times[1:]), 5),
-        "warmup_s": round(times[0], 4),
-        "ns_per_kernel_step": round(med / int(s[S.steps]) * 1e9, 1),
-        "sim_s_per_wall_s": round(sim_s / med),
-        "fuel_kg": round(float(acc[A.fuel_kg]), 6),
-        "shifts": int(acc[A.shifts]),
-        "speed_error_rms_mps": round(float(np.sqrt(acc[A.err_sq] / acc[A.time_s])), 4),
-        "trace_violation_s": round(float(acc[A.viol_s]), 3),
-    }
+    return (
+        extra
+        | {
+            "bench": "kernel",
+            "kernel": "ahead-of-time" if _aot.CALLS["native"] else "jit",  # the extension when built from these sources
+            "mode": "adaptive" if adaptive else "fixed",
+            "cycle": cycle.name,
+            "dt_ms": dt_ms,
+            "dt_long_ms": dt_long_ms if adaptive else None,
+            "fine_steps": c.n_steps,
+            "kernel_steps": int(s[S.steps]),
+            "log_rate_hz": log_rate_hz,
+            "median_s": round(med, 5),
+            "min_s": round(min(times[1:]), 5),
+            "warmup_s": round(times[0], 4),
+            "ns_per_kernel_step": round(med / int(s[S.steps]) * 1e9, 1),
+            "sim_s_per_wall_s": round(sim_s / med),
+            "fuel_kg": round(float(acc[A.fuel_kg]), 6),
+            "shifts": int(acc[A.shifts]),
+            "speed_error_rms_mps": round(float(np.sqrt(acc[A.err_sq] / acc[A.time_s])), 4),
+            "trace_violation_s": round(float(acc[A.viol_s]), 3),
+        }
+    )
 
 
 class FastsimPartner:
