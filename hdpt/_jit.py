@@ -3,7 +3,10 @@
 * ``inlined``: a small physics or kernel-phase function. numba inlines it into its caller at the
   IR level, so a phase costs nothing over writing its lines into the loop, yet each phase can be
   called (and tested) on its own from Python.
-* ``compiled``: an entry point called from Python (the kernel's segment loop and its helpers).
+* ``compiled``: an entry point called from Python (the kernel's segment loop and its helpers). A helper
+  that compiled code calls with the whole ``SimParams`` must be ``inlined`` instead: a call passes every
+  member of ``P`` as an argument (each array as its pointer, shape and strides), about 300 ns a call
+  (tests/unit/test_tooling.py holds every function that takes ``P`` to this).
 * ``released``: an entry point that releases the GIL while it runs, so that Python threads can run
   it side by side (the log encoder, ``hdpt.io.encode``).
 

@@ -412,3 +412,23 @@ def test_threads_that_meet_a_damaged_cache_at_once_clear_it_once(tmp_path, monke
     for t in threads:
         t.join(timeout=20)
     assert out == {"a": "a", "b": "b"} and removed == [folder] and folder.is_dir() and not any(folder.iterdir())
+
+
+def test_only_entry_points_take_the_whole_simparams_without_being_inlined():
+    """A compiled function that takes ``P`` (SimParams) and is called from the kernel must be ``inlined``: a call
+    passes every member of ``P`` as an argument (each array as its pointer, shape and strides), about 300 ns,
+    which made adaptive stepping a fifth slower while three helpers were ``compiled`` (CHANGELOG 0.5.0). Only the
+    entry points Python calls (``hdpt._aot.EXPORTS``) may take ``P`` as compiled functions of their own."""
+    import inspect
+
+    import hdpt.sim.control  # noqa: F401  (registers its compiled functions)
+    import hdpt.sim.kernel  # noqa: F401
+    from hdpt import _aot, _jit
+
+    entry = {(mod, attr) for mod, attr, _ in _aot.EXPORTS.values()}
+    offenders = [
+        f"{d.__module__}.{d.__name__}"
+        for d in _jit._REGISTRY
+        if d.kind != "inlined" and next(iter(inspect.signature(d.py_func).parameters), None) == "P" and (d.__module__, d.__name__) not in entry
+    ]
+    assert offenders == []
