@@ -40,7 +40,8 @@ from hdpt import __version__, stop
 from hdpt.api import RunInputs, _config_docs, _run_metadata, describe_events
 from hdpt.can import j1939 as J
 from hdpt.errors import HdptError, Interrupted, OutputError, SimulationFault, UsageError
-from hdpt.io.mcap_log import INFO, WARNING, RunLog, flatten
+from hdpt.io.events import INFO, WARNING, flatten
+from hdpt.io.mcap_log import RunLog
 from hdpt.io.run_files import RunFiles
 from hdpt.plant import Plant, ReferenceController, compile_for
 from hdpt.sim.layout import CTL, LOG, M, X

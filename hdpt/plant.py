@@ -35,7 +35,7 @@ from hdpt.sim import kernel as K
 from hdpt.sim.control import controller_step
 from hdpt.sim.layout import CTL, M, S, X, log_width
 from hdpt.sim.params import Compiled
-from hdpt.sim.run import EVENT_CAPACITY, SimResult, check_step, fault, initial_state, n_log_rows, nonfinite_fault
+from hdpt.sim.run import EVENT_CAPACITY, SimResult, check_step, drop_events_after, fault, initial_state, n_log_rows, nonfinite_fault
 from hdpt.summary import summarize
 
 LogSink = Callable[[np.ndarray, np.ndarray], None]  # (log rows, events since the last call)
@@ -263,9 +263,7 @@ class Plant:
             raise self.fault
         bad = nonfinite_fault(self.compiled, self.x, self.s, self.acc, log, self.P.t0_s + k1 * self.P.dt_s)
         if bad is not None:  # a NaN or inf the kernel does not check at each step (hdpt.sim.run.nonfinite_fault)
-            # the kernel ran on to the call's end: its events after the fault are dropped, as hdpt run's are
-            n = int(self.s[S.n_events])
-            self.s[S.n_events] = self._ev_done + int(np.searchsorted(self.ev[self._ev_done : n, 0], bad[1].time_s, side="right"))
+            drop_events_after(self.s, self.ev, self._ev_done, bad[1].time_s)  # the kernel ran on to the call's end
             self._deliver(log[: bad[0]], force=True)
             self.k = k1
             self.fault = bad[1]

@@ -22,10 +22,7 @@ import numpy as np
 
 from hdpt import __version__, _aot
 from hdpt.io.encode import HEADER_BYTES, KIND_INTEGER, KIND_NUMBER, KIND_TIME, encode_rows
-from hdpt.io.events import FATAL, INFO, WARNING, flatten
 from hdpt.sim.layout import LOG, LOGC, channel_columns, topics
-
-__all__ = ["CHANNELS", "FATAL", "INFO", "LOG_SCHEMA", "WARNING", "RunLog", "flatten"]
 
 ENCODE_THREADS_MIN_BATCHES = 4  # blocks of at least this many batches are encoded on threads (RunLog._write_block)
 _POOL: list[ThreadPoolExecutor] = []

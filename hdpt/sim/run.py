@@ -147,8 +147,7 @@ def simulate(c: Compiled, *, sink: LogSink | None = None, progress: Progress | N
             bad = nonfinite_fault(c, x, s, acc, log, P.t0_s + k1 * P.dt_s)
             if bad is not None:
                 # the kernel ran on to the segment's end: its rows and events after the fault are not delivered
-                n = int(s[S.n_events])
-                s[S.n_events] = ev_done + int(np.searchsorted(ev[ev_done:n, 0], bad[1].time_s, side="right"))
+                drop_events_after(s, ev, ev_done, bad[1].time_s)
                 deliver(log[: bad[0]])
                 if behind is not None:
                     behind.drain()
@@ -233,6 +232,13 @@ def state_dict(x: np.ndarray, s: np.ndarray) -> dict[str, float]:
         "gear": float(s[S.gear] + 1),
         "shift_phase": float(s[S.phase]),
     }
+
+
+def drop_events_after(s: np.ndarray, ev: np.ndarray, first: int, t_s: float) -> None:
+    """Forget the events from ``ev[first]`` on that the kernel raised after ``t_s`` (it ran on past a fault that
+    ``nonfinite_fault`` found only after the call): ``s[S.n_events]`` ends at the last one at or before it."""
+    n = int(s[S.n_events])
+    s[S.n_events] = first + int(np.searchsorted(ev[first:n, 0], t_s, side="right"))
 
 
 def fault(c: Compiled, status: int, k: int, x: np.ndarray, s: np.ndarray) -> SimulationFault:

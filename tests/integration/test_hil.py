@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from hdpt import hil as H
 from hdpt.api import load_inputs
 from hdpt.can import j1939 as J
-from hdpt.io.mcap_log import FATAL
+from hdpt.io.events import FATAL
 
 ROOT = Path(__file__).resolve().parents[2]
 VEH = "vehicles/hd16t.yaml"

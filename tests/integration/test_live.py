@@ -19,8 +19,9 @@ from mcap.reader import make_reader
 from websockets.asyncio.client import connect
 
 from hdpt.errors import UsageError
+from hdpt.io.events import INFO, WARNING
 from hdpt.io.live import LiveView
-from hdpt.io.mcap_log import INFO, WARNING, RunLog
+from hdpt.io.mcap_log import RunLog
 from hdpt.sim.layout import LOG, LOGC, log_width
 
 CLUTCHES = ("C1", "C2", "B3")

@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 
 from hdpt import hil as H
 from hdpt.can import j1939 as J
-from hdpt.io.mcap_log import INFO, RunLog
+from hdpt.io.events import INFO
+from hdpt.io.mcap_log import RunLog
 from hdpt.plant import Plant
 from hdpt.sim.layout import LOG, M, log_width
 
