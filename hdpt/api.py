@@ -11,24 +11,28 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from hdpt import __version__, stop
-from hdpt.compile import DT_LONG_S, compile_run
-from hdpt.config import Cycle, Schedule, Vehicle, load_cycle, load_schedule, load_vehicle, resolve_file
-from hdpt.config.yaml_io import with_lines
 from hdpt.errors import ConfigError, Interrupted, OutputError, SimulationFault, UsageError
+from hdpt.io import input_cache
 from hdpt.io.events import INFO, WARNING, flatten
 from hdpt.io.run_files import RunFiles
 from hdpt.sim import kernel as K
-from hdpt.sim.params import Compiled
+from hdpt.sim.params import DT_LONG_S, Compiled
 from hdpt.sim.run import SimResult, simulate
 from hdpt.summary import summarize
 from hdpt.units import j_to_kj, radps_to_rpm, s_to_ms
+
+if TYPE_CHECKING:
+    from hdpt.config import Cycle, Schedule, Vehicle
+
+# The configuration models (pydantic) are imported where files are loaded, not here: a run whose
+# inputs the input cache holds (``prepare_files``) starts without them (hdpt.io.input_cache).
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,8 @@ class RunInputs:
 
 
 def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: str | Path | None = None) -> RunInputs:
+    from hdpt.config import load_cycle, load_schedule, load_vehicle, resolve_file
+
     vpath = resolve_file(vehicle, "vehicle")  # a path, or a stem: hd16t (the project's vehicles/ or shipped)
     veh = load_vehicle(vpath)
     for kind, ref in (("cycle", cycle), ("schedule", schedule)):
@@ -56,6 +62,9 @@ def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: 
 def compile_inputs(inputs: RunInputs, **options) -> Compiled:
     """``compile_run`` of these inputs (``options``: its keywords). Its checks of one file against another
     (a schedule's gears against the vehicle's gearbox) name the key path; the line is looked up here."""
+    from hdpt.compile import compile_run
+    from hdpt.config.yaml_io import with_lines
+
     try:
         return compile_run(
             inputs.vehicle, inputs.cycle, inputs.schedule, schedule_file=str(inputs.schedule_path), vehicle_file=str(inputs.vehicle_path), **options
@@ -146,17 +155,151 @@ STEPPING = ("fixed", "adaptive")
 MAX_LONG_STEP_S = 0.1  # adaptive stepping's longest long step (README, Adaptive stepping)
 
 
-def output_stem(inputs: RunInputs, alpha_deg: float | None = None, dt_s: float = 1e-3, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> str:
+@dataclass(frozen=True)
+class RunFacts:
+    """What a run needs of its validated inputs besides the compiled arrays: the names, files and few
+    settings its summary and log quote, the inputs' warnings and their documents (JSON, for the log).
+    Plain data, no pydantic: the input cache keeps it beside the arrays (``prepare_files``)."""
+
+    vehicle: str
+    cycle: str
+    schedule: str
+    schedule_kind: str
+    vehicle_path: Path
+    cycle_path: Path
+    schedule_path: Path
+    vehicle_sha256: str
+    alpha_deg: float  # the run's α (the vehicle file's unless overridden)
+    file_alpha_deg: float  # the vehicle file's α
+    alpha_scale_nm_per_rpm: float
+    fuel_density_kg_per_l: float
+    warnings: tuple[str, ...]
+    docs: dict[str, dict]  # vehicle (with the run's α), cycle, schedule: the log's attachments
+
+    @classmethod
+    def of(cls, inputs: RunInputs, alpha_deg: float) -> RunFacts:
+        veh = inputs.vehicle
+        return cls(
+            veh.name,
+            inputs.cycle.name,
+            inputs.schedule.name,
+            inputs.schedule.kind,
+            inputs.vehicle_path,
+            inputs.cycle_path,
+            inputs.schedule_path,
+            inputs.vehicle_sha256 or file_sha256(inputs.vehicle_path),
+            float(alpha_deg),
+            float(veh.engine_controller.alpha_deg),
+            float(veh.engine_controller.alpha_scale_nm_per_rpm),
+            float(veh.engine.fuel_density_kg_per_l),
+            tuple(input_warnings(inputs)),
+            _config_docs(inputs, alpha_deg),
+        )
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A run's inputs compiled with its options (``prepare``, ``prepare_files``), ready for ``run_prepared``."""
+
+    facts: RunFacts
+    compiled: Compiled
+    dt_s: float
+    log_rate_hz: float
+    stepping: str
+    dt_long_s: float
+    rows: bool  # compiled with log rows (False: a run without log or time series)
+    compile_s: float
+    cached: bool = False  # taken from the input cache
+
+
+def output_stem(facts: RunFacts, dt_s: float = 1e-3, stepping: str = "fixed", dt_long_s: float = DT_LONG_S) -> str:
     """``vehicle-cycle-schedule``, plus every override that changes the result (α, step), so two
     different runs never share an output name."""
-    stem = f"{inputs.vehicle.name}-{inputs.cycle.name}-{inputs.schedule.name}"
-    if alpha_deg is not None and alpha_deg != inputs.vehicle.engine_controller.alpha_deg:
-        stem += f"-a{alpha_deg:.12g}"
+    stem = f"{facts.vehicle}-{facts.cycle}-{facts.schedule}"
+    if facts.alpha_deg != facts.file_alpha_deg:
+        stem += f"-a{facts.alpha_deg:.12g}"
     if dt_s != 1e-3:
         stem += f"-dt{s_to_ms(dt_s):g}ms"
     if stepping != "fixed":
         stem += f"-{stepping}" + (f"{s_to_ms(dt_long_s):g}ms" if dt_long_s != DT_LONG_S else "")
     return stem
+
+
+def _check_compile_options(alpha_deg, dt_s, log_rate_hz, stepping, dt_long_s) -> tuple[float | None, float, float, float]:
+    try:
+        dt_s, log_rate_hz, dt_long_s = float(dt_s), float(log_rate_hz), float(dt_long_s)
+        alpha = None if alpha_deg is None else float(alpha_deg)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"the step, log rate, long step and α must be numbers: {exc}") from None
+    check_step_and_log_rate(dt_s, log_rate_hz)
+    if stepping not in STEPPING:
+        raise UsageError(f"stepping {stepping!r} is not one of {', '.join(STEPPING)}")
+    if stepping == "adaptive":
+        check_long_step(dt_s, dt_long_s)
+    return alpha, dt_s, log_rate_hz, dt_long_s
+
+
+def prepare(
+    inputs: RunInputs,
+    *,
+    alpha_deg: float | None = None,
+    dt_s: float = 1e-3,
+    log_rate_hz: float = 50.0,
+    strict: bool = False,
+    stepping: str = "fixed",
+    dt_long_s: float = DT_LONG_S,
+    rows: bool = True,
+) -> Prepared:
+    """Check the options that shape the kernel's arrays and compile ``inputs`` with them (``rows``: log rows
+    at ``log_rate_hz``; without them the kernel logs nothing). See ``run`` for the options."""
+    alpha, dt_s, log_rate_hz, dt_long_s = _check_compile_options(alpha_deg, dt_s, log_rate_hz, stepping, dt_long_s)
+    alpha = alpha if alpha is not None else float(inputs.vehicle.engine_controller.alpha_deg)
+    t0 = time.perf_counter()
+    compiled = compile_inputs(
+        inputs,
+        dt_s=dt_s,
+        log_rate_hz=log_rate_hz if rows else 0.0,
+        alpha_deg=alpha,
+        strict=strict,
+        adaptive=stepping == "adaptive",
+        dt_long_s=dt_long_s,
+    )
+    facts = RunFacts.of(inputs, alpha)
+    return Prepared(facts, compiled, dt_s, log_rate_hz, stepping, dt_long_s, bool(rows), time.perf_counter() - t0)
+
+
+def prepare_files(
+    vehicle: str | Path,
+    cycle: str | Path | None = None,
+    schedule: str | Path | None = None,
+    *,
+    alpha_deg: float | None = None,
+    dt_s: float = 1e-3,
+    log_rate_hz: float = 50.0,
+    strict: bool = False,
+    stepping: str = "fixed",
+    dt_long_s: float = DT_LONG_S,
+    rows: bool = True,
+) -> Prepared:
+    """``prepare(load_inputs(vehicle, cycle, schedule), ...)``, through the input cache: when none of the files
+    changed since the same command last ran here, the compiled arrays are read back instead of loading,
+    validating and compiling the files again (hdpt.io.input_cache; ``HDPT_INPUT_CACHE=0`` turns it off)."""
+    alpha, dt_s, log_rate_hz, dt_long_s = _check_compile_options(alpha_deg, dt_s, log_rate_hz, stepping, dt_long_s)
+    refs = [None if r is None else str(r) for r in (vehicle, cycle, schedule)]
+    request = {"refs": refs, "alpha_deg": alpha, "dt_s": dt_s, "log_rate_hz": log_rate_hz, "strict": bool(strict), "stepping": stepping}
+    request |= {"dt_long_s": dt_long_s, "rows": bool(rows)}
+    t0 = time.perf_counter()
+    name = input_cache.key(request)
+    hit = input_cache.load(name)
+    if isinstance(hit, Prepared):
+        return replace(hit, compile_s=time.perf_counter() - t0, cached=True)
+    from hdpt.config.files import recording_reads
+
+    with recording_reads() as reads:
+        inputs = load_inputs(vehicle, cycle, schedule)
+    prepared = prepare(inputs, alpha_deg=alpha, dt_s=dt_s, log_rate_hz=log_rate_hz, strict=strict, stepping=stepping, dt_long_s=dt_long_s, rows=rows)
+    input_cache.store(name, reads, prepared)
+    return prepared
 
 
 def run(
@@ -183,35 +326,56 @@ def run(
     and keeps them for ``out.timeseries``. ``log_time``: the MCAP log times are the simulated time
     (``"sim"``, the default: two runs line up in Foxglove and the same run gives the same file) or the
     wall-clock start plus the simulated time (``"wall"``)."""
-    veh = inputs.vehicle
-    try:
-        dt_s, log_rate_hz, dt_long_s = float(dt_s), float(log_rate_hz), float(dt_long_s)
-        alpha = float(alpha_deg if alpha_deg is not None else veh.engine_controller.alpha_deg)
-    except (TypeError, ValueError) as exc:
-        raise UsageError(f"the step, log rate, long step and α must be numbers: {exc}") from None
-    check_step_and_log_rate(dt_s, log_rate_hz)
+    _check_output_options(timeseries, log_time, log_rate_hz)
+    prepared = prepare(
+        inputs,
+        alpha_deg=alpha_deg,
+        dt_s=dt_s,
+        log_rate_hz=log_rate_hz,
+        strict=strict,
+        stepping=stepping,
+        dt_long_s=dt_long_s,
+        rows=write_log or timeseries is not None,
+    )
+    return run_prepared(
+        prepared,
+        out_dir=out_dir,
+        write_log=write_log,
+        name=name,
+        progress=progress,
+        timeseries=timeseries,
+        log_time=log_time,
+    )
+
+
+def _check_output_options(timeseries: str | None, log_time: str, log_rate_hz: float) -> None:
     if timeseries is not None and timeseries not in TIMESERIES_FORMATS:
         raise UsageError(f"timeseries format {timeseries!r} is not one of {', '.join(TIMESERIES_FORMATS)}")
     if timeseries is not None and log_rate_hz == 0:
         raise UsageError("a time series needs log rows: give a log rate above 0")
     if log_time not in LOG_TIMES:
         raise UsageError(f"log time {log_time!r} is not one of {', '.join(LOG_TIMES)}")
-    if stepping not in STEPPING:
-        raise UsageError(f"stepping {stepping!r} is not one of {', '.join(STEPPING)}")
-    if stepping == "adaptive":
-        check_long_step(dt_s, dt_long_s)
+
+
+def run_prepared(
+    prepared: Prepared,
+    *,
+    out_dir: str | Path | None = None,
+    write_log: bool = True,
+    name: str | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    timeseries: str | None = None,
+    log_time: str = "sim",
+) -> RunOutput:
+    """``run`` of inputs already prepared (``prepare``, ``prepare_files``); the options as ``run``'s."""
+    _check_output_options(timeseries, log_time, prepared.log_rate_hz)
+    if (write_log or timeseries is not None) and not prepared.rows:
+        raise UsageError("these inputs were prepared without log rows (rows=False): prepare them with rows for a log or a time series")
+    facts, compiled = prepared.facts, prepared.compiled
+    alpha, dt_s, log_rate_hz, stepping, dt_long_s = facts.alpha_deg, prepared.dt_s, prepared.log_rate_hz, prepared.stepping, prepared.dt_long_s
+    timings = {"compile_s": prepared.compile_s}
     t0 = time.perf_counter()
-    compiled = compile_inputs(
-        inputs,
-        dt_s=dt_s,
-        log_rate_hz=log_rate_hz if write_log or timeseries else 0.0,
-        alpha_deg=alpha,
-        strict=strict,
-        adaptive=stepping == "adaptive",
-        dt_long_s=dt_long_s,
-    )
-    timings = {"compile_s": time.perf_counter() - t0}
-    stem = name or output_stem(inputs, alpha, dt_s, stepping, dt_long_s)
+    stem = name or output_stem(facts, dt_s, stepping, dt_long_s)
     files = RunFiles(
         out_dir,
         stem,
@@ -224,8 +388,8 @@ def run(
         log = files.open_log(
             start_ns=SIM_EPOCH_NS if log_time == "sim" else time.time_ns(),
             clutches=compiled.clutch_names,
-            config=_config_docs(inputs, alpha),
-            run_metadata=_run_metadata(inputs, alpha, dt_s, log_rate_hz, stepping, dt_long_s, log_time),
+            config=facts.docs,
+            run_metadata=_run_metadata(facts, dt_s, log_rate_hz, stepping, dt_long_s, log_time),
         )
         sink = None
         if log is not None:
@@ -243,9 +407,9 @@ def run(
             res.log = np.concatenate(kept)
         elif out_dir is not None or not write_log:
             res.log = None  # no rows were asked for (a log rate of 0 still leaves the first row)
-        timings["simulate_and_log_s"] = time.perf_counter() - t0 - timings["compile_s"]
-        summary = summarize(res, vehicle=veh, cycle=inputs.cycle, schedule=inputs.schedule, alpha_deg=alpha, density_kg_per_l=veh.engine.fuel_density_kg_per_l)
-        summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}
+        timings["simulate_and_log_s"] = time.perf_counter() - t0
+        summary = summarize(res, facts)
+        summary["inputs"] = {"vehicle": str(facts.vehicle_path), "cycle": str(facts.cycle_path), "schedule": str(facts.schedule_path)}
         if log is not None:
             log.event(
                 compiled.params.t0_s + res.duration_s,
@@ -253,7 +417,7 @@ def run(
                 f"run complete: {summary['fuel_kg']:.4f} kg fuel, {summary['distance_km']:.3f} km, {summary['shift_count']} shifts",
             )
         files.commit(summary, flatten({k: v for k, v in summary.items() if k != "inputs"}), timeseries=res.log, clutches=compiled.clutch_names)
-        timings["total_s"] = time.perf_counter() - t0
+        timings["total_s"] = time.perf_counter() - t0 + prepared.compile_s
         return RunOutput(summary, res, files.mcap_path, files.summary_path, timings, files.timeseries_path)
     finally:
         files.discard()
@@ -312,20 +476,20 @@ def check_long_step(dt_s: float, dt_long_s: float) -> None:
 
 
 def _run_metadata(
-    inputs: RunInputs, alpha: float, dt_s: float, log_rate_hz: float, stepping: str = "fixed", dt_long_s: float = DT_LONG_S, log_time: str = "sim"
+    facts: RunFacts, dt_s: float, log_rate_hz: float, stepping: str = "fixed", dt_long_s: float = DT_LONG_S, log_time: str = "sim"
 ) -> dict[str, str]:
     return {
         "hdpt_version": __version__,
-        "vehicle": inputs.vehicle.name,
-        "vehicle_file": str(inputs.vehicle_path),
-        "vehicle_sha256": inputs.vehicle_sha256 or file_sha256(inputs.vehicle_path),
-        "cycle": inputs.cycle.name,
-        "cycle_file": str(inputs.cycle_path),
-        "schedule": inputs.schedule.name,
-        "schedule_file": str(inputs.schedule_path),
-        "schedule_kind": inputs.schedule.kind,
-        "alpha_deg": f"{alpha:g}",
-        "alpha_scale_nm_per_rpm": f"{inputs.vehicle.engine_controller.alpha_scale_nm_per_rpm:g}",
+        "vehicle": facts.vehicle,
+        "vehicle_file": str(facts.vehicle_path),
+        "vehicle_sha256": facts.vehicle_sha256,
+        "cycle": facts.cycle,
+        "cycle_file": str(facts.cycle_path),
+        "schedule": facts.schedule,
+        "schedule_file": str(facts.schedule_path),
+        "schedule_kind": facts.schedule_kind,
+        "alpha_deg": f"{facts.alpha_deg:g}",
+        "alpha_scale_nm_per_rpm": f"{facts.alpha_scale_nm_per_rpm:g}",
         "dt_s": f"{dt_s:g}",
         "stepping": stepping,
         "dt_long_s": f"{dt_long_s:g}" if stepping == "adaptive" else "",

@@ -196,25 +196,23 @@ def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log
         from hdpt.errors import UsageError
 
         raise UsageError("--dt-long-ms is adaptive stepping's long step: give --stepping adaptive with it")
-    inputs = api.load_inputs(vehicle, cycle, schedule)
-    for text in api.input_warnings(inputs):
+    prepared = api.prepare_files(  # through the input cache: unchanged files are not loaded and validated again
+        vehicle,
+        cycle,
+        schedule,
+        alpha_deg=alpha_deg,
+        dt_s=ms_to_s(dt_ms),
+        log_rate_hz=log_rate_hz,
+        strict=strict,
+        stepping=stepping,
+        dt_long_s=api.DT_LONG_S if dt_long_ms is None else ms_to_s(dt_long_ms),
+        rows=not no_log or timeseries is not None,
+    )
+    for text in prepared.facts.warnings:
         click.echo(f"warning: {text}", err=True)
-    bar = Progress(f"{inputs.vehicle.name}/{inputs.cycle.name}")
+    bar = Progress(f"{prepared.facts.vehicle}/{prepared.facts.cycle}")
     try:
-        out = api.run(
-            inputs,
-            alpha_deg=alpha_deg,
-            dt_s=ms_to_s(dt_ms),
-            log_rate_hz=log_rate_hz,
-            out_dir=out_dir,
-            write_log=not no_log,
-            progress=bar,
-            strict=strict,
-            stepping=stepping,
-            dt_long_s=api.DT_LONG_S if dt_long_ms is None else ms_to_s(dt_long_ms),
-            timeseries=timeseries,
-            log_time=log_time,
-        )
+        out = api.run_prepared(prepared, out_dir=out_dir, write_log=not no_log, progress=bar, timeseries=timeseries, log_time=log_time)
     finally:
         bar.close()
     if as_json:

@@ -19,13 +19,12 @@ from hdpt.model.gearbox import CL_COLS, SHIFT_TYPE_NAMES, GearboxParams
 from hdpt.model.shift_controller import KIND_ENGINE_SPEED, KIND_FIXED, KIND_GEAR_SEQUENCE, KIND_SPEED_THROTTLE, ScheduleParams
 from hdpt.model.torque_converter import ConverterParams
 from hdpt.model.vehicle import VehicleParams
-from hdpt.sim.params import Compiled, SimParams, step_limits
+from hdpt.sim.params import DT_LONG_S, Compiled, SimParams, step_limits
 from hdpt.units import BAR, MPH, RPM
 
 TRACE_TOL_MPS = 2 * MPH  # dynamometer tolerance: 2 mph ...
 TRACE_TOL_S = 1.0  # ... at some instant within ±1 s
 ENV_DT_S = 0.1
-DT_LONG_S = 0.05  # adaptive stepping's long step (bench/bench_kernel.py measures the trade-off)
 DT_BUSY_S = 0.005  # adaptive stepping's step while anything fast happens (docs/model.md §11: 5 ms moves shift quality < 5 %)
 MAX_STEPS = 500_000_000  # steps per run: 139 h of cycle at 1 ms, about a minute of kernel time
 FUEL_MAP_TOL_RPM = 10.0  # operation this close outside the fuel map's grid is not reported as outside

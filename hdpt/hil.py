@@ -37,7 +37,7 @@ import can
 import numpy as np
 
 from hdpt import __version__, stop
-from hdpt.api import RunInputs, _config_docs, _run_metadata, describe_events
+from hdpt.api import RunFacts, RunInputs, _run_metadata, describe_events
 from hdpt.can import j1939 as J
 from hdpt.errors import HdptError, Interrupted, OutputError, SimulationFault, UsageError
 from hdpt.io.events import INFO, WARNING, flatten
@@ -367,6 +367,7 @@ def run_hil(
     """Run the plant against a controller on the bus; write the summary and MCAP log as ``hdpt run`` does."""
     check_hil_options(opts, log_rate_hz)
     compiled, alpha = compile_for(inputs, alpha_deg, log_rate_hz=log_rate_hz)
+    facts = RunFacts.of(inputs, alpha)
     stem = name or hil_stem(inputs, opts)
     files = RunFiles(out_dir, stem, write_log=True, log_rows=compiled.n_steps // compiled.params.log_every + 1)
     bus: can.BusABC | None = None
@@ -375,8 +376,8 @@ def run_hil(
             chunk_bytes=HIL_CHUNK_BYTES,
             start_ns=time.time_ns(),
             clutches=compiled.clutch_names,
-            config=_config_docs(inputs, alpha),
-            run_metadata=_run_metadata(inputs, alpha, compiled.params.dt_s, log_rate_hz) | _hil_metadata(opts),
+            config=facts.docs,
+            run_metadata=_run_metadata(facts, compiled.params.dt_s, log_rate_hz) | _hil_metadata(opts),
         )
         canlog = CanLog(log, opts.live)
 
@@ -421,14 +422,7 @@ def run_hil(
         res = plant.result()
         if log is not None:
             log.write_rows(np.empty((0, plant.ncols)), (), canlog.take())
-        summary = summarize(
-            res,
-            vehicle=inputs.vehicle,
-            cycle=inputs.cycle,
-            schedule=inputs.schedule,
-            alpha_deg=alpha,
-            density_kg_per_l=inputs.vehicle.engine.fuel_density_kg_per_l,
-        )
+        summary = summarize(res, facts)
         summary["inputs"] = {"vehicle": str(inputs.vehicle_path), "cycle": str(inputs.cycle_path), "schedule": str(inputs.schedule_path)}
         summary["hil"] = loop.report()
         summary["hil"]["controller"] = (

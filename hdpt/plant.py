@@ -29,7 +29,7 @@ from typing import Callable
 import numpy as np
 
 from hdpt import _aot
-from hdpt.api import RunInputs, check_step_and_log_rate, compile_inputs, load_inputs
+from hdpt.api import RunFacts, RunInputs, check_step_and_log_rate, compile_inputs, load_inputs
 from hdpt.errors import UsageError
 from hdpt.sim import kernel as K
 from hdpt.sim.control import controller_step
@@ -310,12 +310,8 @@ class Plant:
             raise UsageError("a summary needs the run's inputs: build the plant with Plant.from_files or pass inputs=")
         if self.fault is not None:
             raise UsageError(f"the run stopped with a fault; no summary (its result() holds the state up to it): {self.fault}")
-        veh = self.inputs.vehicle
-        alpha = self.alpha_deg if self.alpha_deg is not None else veh.engine_controller.alpha_deg
-        summary = summarize(
-            res, vehicle=veh, cycle=self.inputs.cycle, schedule=self.inputs.schedule, alpha_deg=alpha, density_kg_per_l=veh.engine.fuel_density_kg_per_l
-        )
-        return PlantOutput(summary, res)
+        alpha = self.alpha_deg if self.alpha_deg is not None else self.inputs.vehicle.engine_controller.alpha_deg
+        return PlantOutput(summarize(res, RunFacts.of(self.inputs, alpha)), res)
 
 
 class ReferenceController:

@@ -122,11 +122,13 @@ def target_distance_m(res: SimResult) -> float:
     return float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
 
 
-def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, density_kg_per_l: float) -> dict:
+def summarize(res: SimResult, facts) -> dict:
+    """The run's summary. ``facts``: its inputs' names and settings (``hdpt.api.RunFacts``: ``vehicle``,
+    ``cycle``, ``schedule``, ``alpha_deg``, ``alpha_scale_nm_per_rpm``, ``fuel_density_kg_per_l``)."""
     a = res.acc
     P = res.compiled.params
     fuel_kg = float(a[A.fuel_kg])
-    fuel_l = fuel_kg / density_kg_per_l
+    fuel_l = fuel_kg / facts.fuel_density_kg_per_l
     dist_km = m_to_km(float(res.x[X.dist]))
     e_pos = float(a[A.e_engine_pos])
     time_s = max(a[A.time_s], 1e-300)
@@ -134,11 +136,11 @@ def summarize(res: SimResult, *, vehicle, cycle, schedule, alpha_deg: float, den
     shifts = shift_records(res.events)
     return {
         "hdpt_version": __version__,
-        "vehicle": vehicle.name,
-        "cycle": cycle.name,
-        "schedule": schedule.name,
-        "alpha_deg": float(alpha_deg),
-        "alpha_scale_nm_per_rpm": float(vehicle.engine_controller.alpha_scale_nm_per_rpm),
+        "vehicle": facts.vehicle,
+        "cycle": facts.cycle,
+        "schedule": facts.schedule,
+        "alpha_deg": float(facts.alpha_deg),
+        "alpha_scale_nm_per_rpm": float(facts.alpha_scale_nm_per_rpm),
         "dt_s": float(P.dt_s),
         "stepping": {
             "mode": "adaptive" if P.adaptive == 1 else "fixed",

@@ -6,10 +6,42 @@ importlib.resources), so ``hdpt run hd16t --cycle ftp75`` works from any folder 
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from importlib import resources
 from pathlib import Path
 
 from hdpt.errors import UsageError
+
+# the files the loaders read, and the places a stem was looked for in vain, while ``recording_reads`` is on:
+# (absolute path, SHA-256 of its bytes, or None for a place that held no file) — the input cache's dependencies
+_READS: ContextVar[list[tuple[str, str | None]] | None] = ContextVar("hdpt_config_reads", default=None)
+
+
+@contextmanager
+def recording_reads() -> Iterator[list[tuple[str, str | None]]]:
+    """Record every file the configuration loaders read in this block (``hdpt.io.input_cache``)."""
+    reads: list[tuple[str, str | None]] = []
+    token = _READS.set(reads)
+    try:
+        yield reads
+    finally:
+        _READS.reset(token)
+
+
+def note_read(path: Path, data: bytes) -> None:
+    reads = _READS.get()
+    if reads is not None:
+        reads.append((str(Path(path).absolute()), hashlib.sha256(data).hexdigest()))
+
+
+def _note_absent(path: Path) -> None:
+    reads = _READS.get()
+    if reads is not None:
+        reads.append((str(Path(path).absolute()), None))
+
 
 FOLDERS = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles", "schema": "schemas"}
 
@@ -35,5 +67,6 @@ def resolve_file(ref: str | Path, kind: str, near: Path | None = None) -> Path:
     for c in candidates:
         if c.is_file():
             return c
+        _note_absent(c)  # a file put here later would be found first: the input cache must see it
     known = sorted({q.stem for c in candidates if c.parent.is_dir() for q in c.parent.glob("*.yaml")})
     raise UsageError(f"unknown {kind} {ref!r}: not a path and no {folder}/{ref}.yaml" + (f" (known: {', '.join(known)})" if known else ""))

@@ -7,6 +7,7 @@ from typing import Any, Callable
 
 import yaml
 
+from hdpt.config.files import note_read
 from hdpt.errors import ConfigError
 
 # libyaml's loader when PyYAML has it (it composes tens of times faster), else the pure-Python one
@@ -85,6 +86,7 @@ def read_limited(path: Path, what: str = "file", limit: int = MAX_FILE_BYTES) ->
         data = fh.read(limit + 1)
     if len(data) > limit:
         raise ValueError(f"{what} {path} is over the {limit / 2**20:g} MiB limit")
+    note_read(path, data)
     return data
 
 

@@ -86,6 +86,7 @@ def _explicit_limit(lam: float) -> float:
     return 2.0 / lam * STEP_MARGIN if lam > 0 else math.inf
 
 
+DT_LONG_S = 0.05  # adaptive stepping's default long step (bench/bench_kernel.py measures the trade-off)
 STEP_MARGIN = 0.5  # a step at half the explicit Euler stability bound 2/λ
 
 
