@@ -6,7 +6,8 @@ or ``python -m hdpt._aot_build hdpt`` in a checkout) and for numba's JIT (``HDPT
 * the median of N warm runs of the whole command (process start, load, simulate, write log and
   summary) and the peak resident memory of those processes, and
 * the median of N warm runs with ``--no-log``, so the cost of writing the 50 Hz MCAP log is
-  visible on its own, and
+  visible on its own, and the same with the input cache off (``HDPT_INPUT_CACHE=0``: every run loads,
+  validates and compiles its files, as the first run of a changed file does), and
 * the median of N ``hdpt plot`` runs on the 50 Hz log written (its four figures).
 
     python bench/bench_run.py [--repeat 5] [--kernels aot,jit]
@@ -67,11 +68,12 @@ def main() -> None:
             cmd = ["run", "vehicles/hd16t.yaml", "--out", out, "--stepping", mode]
             stem = "hd16t-ftp75-baseline_engine_speed" + ("" if mode == "fixed" else f"-{mode}")
             log = str(Path(out) / f"{stem}.mcap")
-            runs: dict[str, dict[str, list[tuple[float, float]]]] = {k: {"log": [], "no_log": [], "plot": []} for k in envs}
+            runs: dict[str, dict[str, list[tuple[float, float]]]] = {k: {"log": [], "no_log": [], "no_log_uncached": [], "plot": []} for k in envs}
             for _ in range(a.repeat):  # the kernels alternate, so a drift of the machine's speed moves both alike
                 for k, env in envs.items():
                     runs[k]["log"].append(timed_cli(cmd, env))
                     runs[k]["no_log"].append(timed_cli([*cmd, "--no-log"], env))
+                    runs[k]["no_log_uncached"].append(timed_cli([*cmd, "--no-log"], env | {"HDPT_INPUT_CACHE": "0"}))
                     runs[k]["plot"].append(timed_cli(["plot", log, "--out", str(Path(tmp) / "plots")], env))
             mcap_mb = Path(log).stat().st_size / 1e6
             for k, r in runs.items():
@@ -89,6 +91,7 @@ def main() -> None:
                             "warm_run_min_s": round(min(w for w, _ in r["log"]), 3),
                             "warm_no_log_median_s": round(med(w for w, _ in r["no_log"]), 3),
                             "warm_no_log_min_s": round(min(w for w, _ in r["no_log"]), 3),
+                            "warm_no_log_input_cache_off_median_s": round(med(w for w, _ in r["no_log_uncached"]), 3),
                             "peak_rss_mb_warm": round(max(m for _, m in r["log"]), 1),
                             "peak_rss_mb_first_run": round(first[k][1], 1),
                             "mcap_mb": round(mcap_mb, 2),
