@@ -1,7 +1,8 @@
 """End-to-end benchmark of `hdpt run vehicles/hd16t.yaml`. Prints one JSON line.
 
-Measures, on this machine, for the ahead-of-time kernel (where the hdpt run here has it: an install,
-or ``python -m hdpt._aot_build hdpt`` in a checkout) and for numba's JIT (``HDPT_JIT=1``), alternating:
+Measures, on this machine, for the ahead-of-time kernel (``python -m hdpt`` here runs this checkout's
+hdpt, so build its kernel first: ``python -m hdpt._aot_build hdpt``; the script stops if it is missing)
+and for numba's JIT (``HDPT_JIT=1``), alternating:
 * the first run on a fresh, empty cache folder (the JIT compiles there; the extension does not), then
 * the median of N warm runs of the whole command (process start, load, simulate, write log and
   summary) and the peak resident memory of those processes, and
@@ -61,6 +62,12 @@ def main() -> None:
         base.pop("NUMBA_CACHE_DIR", None)
         envs = {k: base | {"HDPT_JIT": "1" if k == "jit" else "0"} for k in a.kernels.split(",")}
         status = {k: kernel_status(e) for k, e in envs.items()}
+        if "aot" in status and status["aot"] != "ahead-of-time":
+            # `python -m hdpt` here imports this checkout's hdpt, not an installed copy
+            raise SystemExit(
+                f"bench_run: no ahead-of-time kernel for this checkout ({status['aot']}): build it with "
+                "`python -m hdpt._aot_build hdpt` (about a minute), or time numba's JIT alone with --kernels jit"
+            )
         out = str(Path(tmp) / "runs")
         # the first run of each kernel on an empty JIT cache: the JIT compiles, the ahead-of-time kernel does not
         first = {k: timed_cli(["run", "vehicles/hd16t.yaml", "--out", out], envs[k]) for k in reversed(list(envs))}

@@ -289,7 +289,7 @@ def prepare_files(
     request = {"refs": refs, "alpha_deg": alpha, "dt_s": dt_s, "log_rate_hz": log_rate_hz, "strict": bool(strict), "stepping": stepping}
     request |= {"dt_long_s": dt_long_s, "rows": bool(rows)}
     t0 = time.perf_counter()
-    name = input_cache.key(request)
+    name = input_cache.key(request) if input_cache.enabled() else None
     hit = input_cache.load(name)
     if isinstance(hit, Prepared):
         return replace(hit, compile_s=time.perf_counter() - t0, cached=True)

@@ -187,7 +187,10 @@ def _say_compiling(why: str) -> None:
     help="MCAP log times: simulated time (runs line up in Foxglove; the same run gives the same file) or wall-clock start + simulated time.",
 )
 def run(vehicle, cycle, schedule, alpha_deg, dt_ms, log_rate_hz, out_dir, no_log, as_json, strict, stepping, dt_long_ms, timeseries, log_time):
-    """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json."""
+    """Simulate VEHICLE on a cycle; write <vehicle>-<cycle>-<schedule>.mcap and .summary.json.
+
+    Files unchanged since the same command last ran here are not validated again: their compiled
+    inputs come from the input cache in $HDPT_CACHE_DIR/inputs (README, Caches; HDPT_INPUT_CACHE=0: off)."""
     from hdpt import api
     from hdpt.summary import format_table
     from hdpt.units import ms_to_s

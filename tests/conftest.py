@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,10 @@ import yaml
 
 from hdpt.api import RunInputs, RunOutput, load_inputs, run
 from hdpt.config import Cycle, Schedule, Vehicle
+
+# the suite's runs write no input-cache entries into the user's cache folder (hdpt.io.input_cache); the tests of
+# the cache turn it on in a folder of their own (tests/integration/test_input_cache.py)
+os.environ.setdefault("HDPT_INPUT_CACHE", "0")
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLES = sorted((ROOT / "vehicles").glob("*.yaml"))

@@ -585,8 +585,8 @@ class J1939:
     def frame(self, name: str, values: PlantSignals | Requests, t_s: float) -> can.Message:
         """One message ``name`` from the SI values, timestamp ``t_s``. For TSC1 this advances the message counter."""
         raw = dict(_start_raw(name))
-        for f in _FIELDS_OF[name]:
-            self._encode_into(raw, f, getattr(values, f.name))
+        for f, sp, fine in _field_specs(name):
+            self._encode_into(raw, f, sp, fine, getattr(values, f.name))
         can_id = self._ids[name]
         if name == "TSC1":
             counter = self._tsc1_counter_tx
@@ -602,18 +602,18 @@ class J1939:
         period_ticks = max(1, round(RATES_S[name] / TICK_S))
         return round(t_s / TICK_S) % period_ticks == 0
 
-    def _encode_into(self, raw: dict[str, int], f: _Field, value: float | int | bool | None) -> None:
-        sp = _spec(f.message, f.signal)
+    def _encode_into(self, raw: dict[str, int], f: _Field, sp: _Spec, fine: _Spec | None, value: float | int | bool | None) -> None:
+        """Field ``f``'s raw value(s) into ``raw``; ``sp`` and ``fine`` are its signal's spec and its fractional
+        modifier's (``_field_specs``)."""
         x = None if value is None else self._to_j1939(f.kind, value)
         if x is None or not math.isfinite(x):
             raw[f.signal] = sp.mask
-            if f.frac is not None:
-                raw[f.frac] = _spec(f.message, f.frac).mask
+            if f.frac is not None and fine is not None:
+                raw[f.frac] = fine.mask
             return
-        if f.frac is None:
+        if f.frac is None or fine is None:
             raw[f.signal] = sp.raw_of(x)
             return
-        fine = _spec(f.message, f.frac)
         steps = round(sp.scale / fine.scale)  # 8 fractional steps per bit of the main signal
         q = math.floor((min(max(x, sp.lo), sp.hi) - sp.offset) / fine.scale + 0.5)
         raw[f.signal], raw[f.frac] = divmod(q, steps)

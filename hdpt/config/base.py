@@ -11,6 +11,8 @@ from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, ValidationInfo, model_validator
 
+from hdpt.config.files import note_named
+
 SCHEMA_VERSION = 1
 
 
@@ -95,6 +97,7 @@ def table_path(base_dir: Path, rel: str) -> Path:
     p = Path(rel)
     if p.is_absolute():
         raise ValueError(f"csv: {rel!r} is an absolute path; name a file in or below the folder of this file")
+    note_named(base_dir / p)  # a symbolic link on the way that later leads elsewhere: the input cache must see it
     try:
         full = (base_dir / p).resolve()
     except (OSError, RuntimeError):  # a symbolic-link loop (RuntimeError before Python 3.13)

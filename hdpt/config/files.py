@@ -7,6 +7,7 @@ importlib.resources), so ``hdpt run hd16t --cycle ftp75`` works from any folder 
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -15,15 +16,18 @@ from pathlib import Path
 
 from hdpt.errors import UsageError
 
-# the files the loaders read, and the places a stem was looked for in vain, while ``recording_reads`` is on:
-# (absolute path, SHA-256 of its bytes, or None for a place that held no file) — the input cache's dependencies
-_READS: ContextVar[list[tuple[str, str | None]] | None] = ContextVar("hdpt_config_reads", default=None)
+# what the loaders looked at while ``recording_reads`` is on — the input cache's dependencies (hdpt.io.input_cache):
+# (path as named, made absolute; the file it resolves to, or None where there was none; its size; its SHA-256)
+# for every file read, every path named on the way to one (a csv: key, a symbolic link) and every place a stem
+# was looked for in vain (size -1, no hash)
+Dependency = tuple[str, "str | None", int, "str | None"]
+_READS: ContextVar[list[Dependency] | None] = ContextVar("hdpt_config_reads", default=None)
 
 
 @contextmanager
-def recording_reads() -> Iterator[list[tuple[str, str | None]]]:
-    """Record every file the configuration loaders read in this block (``hdpt.io.input_cache``)."""
-    reads: list[tuple[str, str | None]] = []
+def recording_reads() -> Iterator[list[Dependency]]:
+    """Record what the configuration loaders read in this block."""
+    reads: list[Dependency] = []
     token = _READS.set(reads)
     try:
         yield reads
@@ -32,15 +36,23 @@ def recording_reads() -> Iterator[list[tuple[str, str | None]]]:
 
 
 def note_read(path: Path, data: bytes) -> None:
+    """A file read whole: ``data`` are its bytes."""
     reads = _READS.get()
     if reads is not None:
-        reads.append((str(Path(path).absolute()), hashlib.sha256(data).hexdigest()))
+        reads.append((str(Path(path).absolute()), os.path.realpath(path), len(data), hashlib.sha256(data).hexdigest()))
+
+
+def note_named(path: Path) -> None:
+    """A path named on the way to a file (``csv:`` before it is resolved): where it leads must not change."""
+    reads = _READS.get()
+    if reads is not None:
+        reads.append((str(Path(path).absolute()), os.path.realpath(path), -1, None))
 
 
 def _note_absent(path: Path) -> None:
     reads = _READS.get()
     if reads is not None:
-        reads.append((str(Path(path).absolute()), None))
+        reads.append((str(Path(path).absolute()), None, -1, None))
 
 
 FOLDERS = {"cycle": "cycles", "schedule": "schedules", "vehicle": "vehicles", "schema": "schemas"}

@@ -25,20 +25,25 @@ import importlib.util
 import json
 import os
 import pickle
+import stat
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 from hdpt import _jit_cache
 
 MAX_ENTRIES = 256
-FORMAT = 1  # the entry's layout; a change makes every old entry a miss
+MAX_TOTAL_BYTES = 512 * 2**20  # a long cycle's entry is about 19 MB (its arrays at 0.1 s), a shipped cycle's 0.05–0.5 MB
+MAX_ENTRY_BYTES = 1 << 30  # nothing larger is read back
+FORMAT = 2  # the entry's layout; a change makes every old entry a miss
 # the libraries whose versions can change what a file validates or compiles to (found without importing them)
 _LIBRARIES = ("pydantic", "pydantic_core", "yaml", "numpy")
 
 
 def enabled() -> bool:
-    return os.environ.get("HDPT_INPUT_CACHE", "1") != "0"
+    """On unless ``HDPT_INPUT_CACHE`` is 0, false, no or off."""
+    return os.environ.get("HDPT_INPUT_CACHE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
 def folder() -> Path:
@@ -60,47 +65,77 @@ def _library_stamp() -> list[tuple[str, str, int, int]]:
     return out
 
 
-def key(request: dict[str, Any]) -> str:
-    """The entry's name: the request (references as given, options) in this folder, with these sources."""
+def key(request: dict[str, Any]) -> str | None:
+    """The entry's name: the request (references as given, options) in this folder, with these sources; None
+    where there is no working folder (deleted under the process): nothing is cached then."""
+    try:
+        cwd = os.getcwd()
+    except OSError:
+        return None
     blob = json.dumps(
-        {"request": request, "cwd": os.getcwd(), "format": FORMAT, "src": _jit_cache.package_hash(), "libs": _library_stamp()},
+        {"request": request, "cwd": cwd, "format": FORMAT, "src": _jit_cache.package_hash(), "libs": _library_stamp()},
         sort_keys=True,
         default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
-def _unchanged(deps: list[tuple[str, str | None]]) -> bool:
-    for path, digest in deps:
-        if digest is None:
-            if os.path.isfile(path):
+def _read_regular(path: str, size: int | None = None) -> bytes | None:
+    """The bytes of a regular file (of exactly ``size`` bytes, if given; at most MAX_ENTRY_BYTES), else None:
+    never blocks on a fifo or a device, never reads a file larger than expected."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_ENTRY_BYTES or (size is not None and st.st_size != size):
+            return None
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(st.st_size + 1)
+        return data if len(data) == st.st_size else None
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
+def _unchanged(deps: list[tuple[str, str | None, int, str | None]]) -> bool:
+    """Whether every dependency is as recorded (``hdpt.config.files.recording_reads``): each path still leads
+    to the same file (or to none), and each file read still has the same size and bytes."""
+    for path, real, size, digest in deps:
+        if real is None:
+            if os.path.isfile(path):  # resolve_file's own test: a file there now would be found first
                 return False
             continue
-        try:
-            with open(path, "rb") as fh:
-                if hashlib.sha256(fh.read()).hexdigest() != digest:
-                    return False
-        except OSError:
+        if os.path.realpath(path) != real:
             return False
+        if digest is not None:
+            data = _read_regular(real, size)
+            if data is None or hashlib.sha256(data).hexdigest() != digest:
+                return False
     return True
 
 
-def load(name: str) -> Any | None:
+def load(name: str | None) -> Any | None:
     """The value kept under ``name`` if its files are unchanged, else None (never an error)."""
-    if not enabled():
+    if name is None or not enabled():
         return None
     try:
-        entry = pickle.loads((folder() / f"{name}.pkl").read_bytes())
+        data = _read_regular(str(folder() / f"{name}.pkl"))
+        if data is None:
+            return None
+        entry = pickle.loads(data)
         if entry["format"] != FORMAT or not _unchanged(entry["deps"]):
             return None
         return entry["value"]
-    except Exception:  # noqa: BLE001 - a missing, truncated or foreign entry is a miss, whatever it raises
+    except Exception:  # noqa: BLE001 - a truncated or foreign entry is a miss, whatever it raises
         return None
 
 
-def store(name: str, deps: list[tuple[str, str | None]], value: Any) -> None:
+def store(name: str | None, deps: list, value: Any) -> None:
     """Keep ``value`` under ``name`` (written whole or not at all; a cache that cannot be written is skipped)."""
-    if not enabled():
+    if name is None or not enabled():
         return
     d = folder()
     tmp = None
@@ -124,9 +159,22 @@ def store(name: str, deps: list[tuple[str, str | None]], value: Any) -> None:
 
 
 def _prune(d: Path) -> None:
-    entries = list(d.glob("*.pkl"))
-    if len(entries) <= MAX_ENTRIES:
-        return
-    by_age = sorted(entries, key=lambda p: p.stat().st_mtime_ns)
-    for p in by_age[: len(entries) - MAX_ENTRIES]:
-        p.unlink(missing_ok=True)
+    """Keep the newest entries, at most MAX_ENTRIES and MAX_TOTAL_BYTES; drop temporary files an interrupted
+    write left (a killed process) once they are an hour old."""
+    now = time.time()
+    entries = []
+    for p in d.iterdir():
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        if p.name.endswith(".tmp") and now - st.st_mtime > 3600:
+            p.unlink(missing_ok=True)
+        elif p.suffix == ".pkl":
+            entries.append((st.st_mtime_ns, st.st_size, p))
+    entries.sort(reverse=True)
+    total = 0
+    for i, (_, size, p) in enumerate(entries):
+        total += size
+        if i >= MAX_ENTRIES or total > MAX_TOTAL_BYTES:
+            p.unlink(missing_ok=True)

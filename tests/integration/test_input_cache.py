@@ -4,9 +4,11 @@ gives the same files as a first run, and sees every change that could alter them
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -109,10 +111,64 @@ def test_an_invalid_edit_after_a_cached_run_is_reported_from_the_file(project):
         prepare(project)
 
 
-def test_it_can_be_turned_off(project, monkeypatch):
-    monkeypatch.setenv("HDPT_INPUT_CACHE", "0")
+@pytest.mark.parametrize("value", ["0", "false", "Off", "no"])
+def test_it_can_be_turned_off(project, monkeypatch, value):
+    monkeypatch.setenv("HDPT_INPUT_CACHE", value)
     assert not prepare(project).cached and not prepare(project).cached
     assert not input_cache.folder().exists()
+
+
+def _csv(speed: float) -> str:
+    return "time_s,speed_mps\n" + "".join(f"{t},{speed if 5 <= t <= 50 else 0.0}\n" for t in range(61))
+
+
+def test_a_symbolic_link_that_now_leads_elsewhere_is_seen(project):
+    """A folder link swapped (``current -> release-2``), and a csv: that is a link repointed inside the folder."""
+    for release, speed in (("r1", 10.0), ("r2", 5.0)):
+        (project / release / "cycles").mkdir(parents=True)
+        (project / release / "cycles" / "c.yaml").write_text("schema_version: 1\nname: c\ncsv: c.csv\n")
+        (project / release / "cycles" / "c.csv").write_text(_csv(speed))
+    (project / "current").symlink_to("r1")
+    first = prepare(project, cycle="current/cycles/c.yaml")
+    assert prepare(project, cycle="current/cycles/c.yaml").cached
+    (project / "current").unlink()
+    (project / "current").symlink_to("r2")
+    swapped = prepare(project, cycle="current/cycles/c.yaml")
+    assert not swapped.cached
+    assert api.run_prepared(swapped, write_log=False).summary["distance_km"] < 0.6 * api.run_prepared(first, write_log=False).summary["distance_km"]
+    cyc = project / "cycles"
+    (cyc / "fast.csv").write_text(_csv(10.0))
+    (cyc / "slow.csv").write_text(_csv(5.0))
+    (cyc / "now.csv").symlink_to("fast.csv")
+    (cyc / "linked.yaml").write_text("schema_version: 1\nname: linked\ncsv: now.csv\n")
+    fast = prepare(project, cycle="cycles/linked.yaml")
+    assert prepare(project, cycle="cycles/linked.yaml").cached
+    (cyc / "now.csv").unlink()
+    (cyc / "now.csv").symlink_to("slow.csv")
+    slow = prepare(project, cycle="cycles/linked.yaml")
+    assert not slow.cached and slow.compiled.params.cyc_v_mps.max() == pytest.approx(0.5 * fast.compiled.params.cyc_v_mps.max())
+
+
+def test_a_file_read_that_became_a_fifo_is_reported_not_waited_for(project):
+    """The cache's own check reads regular files only: a fifo where the cycle's table was does not block it."""
+    args = ["run", "vehicles/truck.yaml", "--cycle", "cycles/short.yaml", "--no-log", "--out", "runs"]
+    run = [sys.executable, "-m", "hdpt", *args]
+    assert subprocess.run(run, cwd=project, env=_env(project), capture_output=True, timeout=120).returncode == 0
+    (project / "cycles" / "short.csv").unlink()
+    os.mkfifo(project / "cycles" / "short.csv")
+    res = subprocess.run(run, cwd=project, env=_env(project), capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "not a regular file" in res.stderr
+
+
+def test_a_temporary_file_a_killed_write_left_is_removed(project):
+    prepare(project)
+    stale = input_cache.folder() / ".abc-killed.tmp"
+    stale.write_bytes(b"half")
+    os.utime(stale, (time.time() - 7200, time.time() - 7200))
+    fresh = input_cache.folder() / ".def-writing.tmp"
+    fresh.write_bytes(b"half")
+    prepare(project, alpha_deg=50.0)  # a new entry: the folder is pruned
+    assert not stale.exists() and fresh.exists()
 
 
 def test_a_cached_run_imports_no_configuration_model(project):
@@ -130,6 +186,5 @@ def test_a_cached_run_imports_no_configuration_model(project):
 
 
 def _env(project: Path) -> dict:
-    import os
-
-    return {**os.environ, "HDPT_CACHE_DIR": str(project / "cache"), "PYTHONPATH": str(ROOT)}
+    env = {k: v for k, v in os.environ.items() if k != "HDPT_INPUT_CACHE"}
+    return {**env, "HDPT_CACHE_DIR": str(project / "cache"), "PYTHONPATH": str(ROOT)}
