@@ -94,7 +94,13 @@ def input_warnings(inputs: RunInputs) -> list[str]:
 
 
 def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """The SHA-256 of a regular file's bytes (a file that is not one is a ConfigError naming it)."""
+    from hdpt.config.yaml_io import read_limited
+
+    try:
+        return hashlib.sha256(read_limited(Path(path))).hexdigest()
+    except ValueError as exc:
+        raise ConfigError(str(path), [("", None, str(exc))]) from None
 
 
 def _shift_quality_text(v: np.ndarray) -> str:

@@ -97,7 +97,10 @@ def table_path(base_dir: Path, rel: str) -> Path:
     p = Path(rel)
     if p.is_absolute():
         raise ValueError(f"csv: {rel!r} is an absolute path; name a file in or below the folder of this file")
-    note_named(base_dir / p)  # a symbolic link on the way that later leads elsewhere: the input cache must see it
+    # a symbolic link on the way (to the table, or to this file's folder) that later leads elsewhere: the input
+    # cache must see it, as this check would
+    note_named(base_dir / p)
+    note_named(base_dir)
     try:
         full = (base_dir / p).resolve()
     except (OSError, RuntimeError):  # a symbolic-link loop (RuntimeError before Python 3.13)
@@ -124,7 +127,11 @@ def read_csv_columns(path: Path) -> dict[str, list[float]]:
     """Numeric CSV with a header row -> {column: values}. Errors name the file and line."""
     from hdpt.config.yaml_io import read_limited
 
-    if not path.exists():
+    try:
+        exists = path.exists()
+    except OSError as exc:  # a folder on the way that may not be searched
+        raise ValueError(f"cannot read CSV file {path}: {exc.strerror or exc}") from None
+    if not exists:
         raise ValueError(f"CSV file {path} does not exist")
     try:
         text = read_limited(path, "CSV file").decode("utf-8-sig")  # a byte-order mark (a spreadsheet's UTF-8 export) is not part of the header

@@ -77,7 +77,11 @@ def resolve_file(ref: str | Path, kind: str, near: Path | None = None) -> Path:
     projects = ([near.parent.parent] if near is not None else []) + [Path.cwd()]
     candidates = [d / folder / f"{ref}.yaml" for d in projects] + [shipped_dir(kind) / f"{ref}.yaml"]
     for c in candidates:
-        if c.is_file():
+        try:
+            found = c.is_file()
+        except OSError as exc:  # a folder on the way that may not be searched
+            raise UsageError(f"cannot look for {kind} {ref!r} in {c.parent}: {exc.strerror or exc}") from None
+        if found:
             return c
         _note_absent(c)  # a file put here later would be found first: the input cache must see it
     known = sorted({q.stem for c in candidates if c.parent.is_dir() for q in c.parent.glob("*.yaml")})

@@ -66,24 +66,32 @@ def _record_lines(root: yaml.Node, out: dict[tuple, int]) -> None:
 
 
 def read_limited(path: Path, what: str = "file", limit: int = MAX_FILE_BYTES) -> bytes:
-    """The bytes of a regular file no larger than ``limit`` (no devices, fifos or folders)."""
-    try:
-        st = path.stat()
-    except OSError as exc:
-        raise ValueError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    """The bytes of a regular file no larger than ``limit`` (no devices, fifos or folders). The file is opened
+    first (without blocking) and checked through that handle, so it cannot be swapped between check and read."""
+    import os
     import stat as _stat
 
-    if _stat.S_ISDIR(st.st_mode):
-        raise ValueError(f"{what} {path} is a directory")
-    if not _stat.S_ISREG(st.st_mode):
-        raise ValueError(f"{what} {path} is not a regular file")
-    if st.st_size > limit:
-        raise ValueError(
-            f"{what} {path} is {st.st_size / 2**20:.1f} MiB, over the {limit / 2**20:g} MiB limit"
-            + (" (put large tables in a CSV next to it)" if limit == MAX_YAML_BYTES else "")
-        )
-    with path.open("rb") as fh:
-        data = fh.read(limit + 1)
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise ValueError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if _stat.S_ISDIR(st.st_mode):
+            raise ValueError(f"{what} {path} is a directory")
+        if not _stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{what} {path} is not a regular file")
+        if st.st_size > limit:
+            raise ValueError(
+                f"{what} {path} is {st.st_size / 2**20:.1f} MiB, over the {limit / 2**20:g} MiB limit"
+                + (" (put large tables in a CSV next to it)" if limit == MAX_YAML_BYTES else "")
+            )
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ValueError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
     if len(data) > limit:
         raise ValueError(f"{what} {path} is over the {limit / 2**20:g} MiB limit")
     note_read(path, data)
@@ -110,9 +118,13 @@ class LoadedYaml:
 
 def load_yaml(path: str | Path) -> LoadedYaml:
     path = Path(path)
-    if not path.exists():
+    try:
+        exists, is_dir = path.exists(), path.is_dir()
+    except OSError as exc:  # a folder on the way that may not be searched
+        raise ConfigError(str(path), [("", None, f"cannot read file: {exc.strerror or exc}")]) from None
+    if not exists:
         raise ConfigError(str(path), [("", None, "file does not exist")])
-    if path.is_dir():
+    if is_dir:
         raise ConfigError(str(path), [("", None, "is a directory, expected a YAML file")])
     try:
         text = read_limited(path, "YAML file", MAX_YAML_BYTES).decode("utf-8")

@@ -169,7 +169,7 @@ def _prune(d: Path) -> None:
         except OSError:
             continue
         if p.name.endswith(".tmp") and now - st.st_mtime > 3600:
-            p.unlink(missing_ok=True)
+            _unlink(p)
         elif p.suffix == ".pkl":
             entries.append((st.st_mtime_ns, st.st_size, p))
     entries.sort(reverse=True)
@@ -177,4 +177,11 @@ def _prune(d: Path) -> None:
     for i, (_, size, p) in enumerate(entries):
         total += size
         if i >= MAX_ENTRIES or total > MAX_TOTAL_BYTES:
-            p.unlink(missing_ok=True)
+            _unlink(p)
+
+
+def _unlink(p: Path) -> None:
+    try:
+        p.unlink(missing_ok=True)
+    except OSError:  # not ours to remove (a folder of that name): the others are pruned all the same
+        pass

@@ -149,6 +149,23 @@ def test_a_symbolic_link_that_now_leads_elsewhere_is_seen(project):
     assert not slow.cached and slow.compiled.params.cyc_v_mps.max() == pytest.approx(0.5 * fast.compiled.params.cyc_v_mps.max())
 
 
+def test_a_folder_link_that_now_puts_a_table_outside_its_file_s_folder_is_refused(project):
+    """The same YAML and the same table, but the YAML's folder now leads elsewhere, where the table lies outside
+    it: a fresh load refuses that, so the cache must not serve the old result."""
+    (project / "P" / "cycles" / "data").mkdir(parents=True)
+    (project / "P" / "cycles" / "data" / "c.csv").write_text(_csv(8.0))
+    (project / "P" / "cycles" / "c.yaml").write_text("schema_version: 1\nname: inside\ncsv: data/c.csv\n")
+    (project / "Q" / "cycles").mkdir(parents=True)
+    (project / "Q" / "cycles" / "c.yaml").symlink_to("../../P/cycles/c.yaml")
+    (project / "Q" / "cycles" / "data").symlink_to("../../P/cycles/data")
+    (project / "cur").symlink_to("P")
+    assert not prepare(project, cycle="cur/cycles/c.yaml").cached and prepare(project, cycle="cur/cycles/c.yaml").cached
+    (project / "cur").unlink()
+    (project / "cur").symlink_to("Q")
+    with pytest.raises(ConfigError, match="leaves the folder"):
+        prepare(project, cycle="cur/cycles/c.yaml")
+
+
 def test_a_file_read_that_became_a_fifo_is_reported_not_waited_for(project):
     """The cache's own check reads regular files only: a fifo where the cycle's table was does not block it."""
     args = ["run", "vehicles/truck.yaml", "--cycle", "cycles/short.yaml", "--no-log", "--out", "runs"]

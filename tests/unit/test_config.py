@@ -218,3 +218,24 @@ def test_tables_from_csv_equal_inline(tmp_path):
     (tmp_path / "fuel.csv").write_text("\n".join(rows[:-1]) + "\n")
     with pytest.raises(ConfigError, match="not a full grid"):
         load_vehicle(p)
+
+
+def test_an_unreadable_file_is_named_as_the_input_it_is(tmp_path, monkeypatch):
+    """A file that may not be read (permissions) is a ConfigError naming it, not an error of the output."""
+    import os
+
+    from hdpt.config.yaml_io import load_yaml
+
+    f = tmp_path / "v.yaml"
+    f.write_text("schema_version: 1\n")
+    real_open = os.open
+
+    def refuse(path, *args, **kwargs):
+        if str(path) == str(f):
+            raise PermissionError(13, "Permission denied")
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", refuse)
+    with pytest.raises(ConfigError) as exc:
+        load_yaml(f)
+    assert "cannot read YAML file" in str(exc.value) and "Permission denied" in str(exc.value) and "v.yaml" in str(exc.value)
