@@ -8,14 +8,17 @@ facts the summary and log quote (``hdpt.api.RunFacts``), in ``$HDPT_CACHE_DIR/in
 references as given, the options that change the arrays, hdpt's sources and the versions of the
 libraries that read and validate the files.
 
-An entry is used only if every file the loaders read still has the bytes it had (SHA-256) and every
-place where a stem was looked for in vain still holds no file (one put there later would be found
-first). Anything else — an edited file, a new file that shadows a shipped one, a damaged or
-unreadable entry — loads and validates afresh and rewrites the entry. Only valid inputs are kept; a
-file with an error is reported from the file every time. ``HDPT_INPUT_CACHE=0`` turns the cache off.
+An entry is used only if every file the loaders read still has the size and bytes it had (SHA-256),
+every path named on the way to one (a ``csv:`` key, a file's folder, a symbolic link) still leads to the
+same file, and every place where a stem was looked for in vain still holds no file (one put there later
+would be found first); ``hdpt.config.files.recording_reads`` records these while the files load. Anything
+else — an edited file, a repointed link, a new file that shadows a shipped one, a file that is no longer a
+regular file, a damaged or unreadable entry — loads and validates afresh and rewrites the entry. Only
+valid inputs are kept; a file with an error is reported from the file every time. ``HDPT_INPUT_CACHE=0``
+(or false, no, off) turns the cache off.
 
 The entries are pickles written by hdpt itself into the user's own cache folder (as numba's cache
-is); the folder keeps the ``MAX_ENTRIES`` most recently written.
+is); the folder keeps the newest ``MAX_ENTRIES``, at most ``MAX_TOTAL_BYTES`` in all.
 """
 
 from __future__ import annotations

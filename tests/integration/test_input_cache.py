@@ -168,9 +168,10 @@ def test_a_folder_link_that_now_puts_a_table_outside_its_file_s_folder_is_refuse
 
 def test_a_file_read_that_became_a_fifo_is_reported_not_waited_for(project):
     """The cache's own check reads regular files only: a fifo where the cycle's table was does not block it."""
-    args = ["run", "vehicles/truck.yaml", "--cycle", "cycles/short.yaml", "--no-log", "--out", "runs"]
-    run = [sys.executable, "-m", "hdpt", *args]
-    assert subprocess.run(run, cwd=project, env=_env(project), capture_output=True, timeout=120).returncode == 0
+    # the entry `hdpt run … --no-log` looks up (made here: a run in a child would compile the JIT's kernel in CI)
+    assert not api.prepare_files("vehicles/truck.yaml", cycle="cycles/short.yaml", rows=False).cached
+    assert api.prepare_files("vehicles/truck.yaml", cycle="cycles/short.yaml", rows=False).cached
+    run = [sys.executable, "-m", "hdpt", "run", "vehicles/truck.yaml", "--cycle", "cycles/short.yaml", "--no-log", "--out", "runs"]
     (project / "cycles" / "short.csv").unlink()
     os.mkfifo(project / "cycles" / "short.csv")
     res = subprocess.run(run, cwd=project, env=_env(project), capture_output=True, text=True, timeout=60)
