@@ -43,20 +43,21 @@ class RunInputs:
     vehicle_path: Path
     cycle_path: Path
     schedule_path: Path
-    vehicle_sha256: str | None = None  # the vehicle file's hash where the file is not at hand (a batch worker); None: read it
+    # the vehicle file's hash: of the bytes load_inputs validated, or given where the file is not at hand (a batch worker); None: read it
+    vehicle_sha256: str | None = None
 
 
 def load_inputs(vehicle: str | Path, cycle: str | Path | None = None, schedule: str | Path | None = None) -> RunInputs:
-    from hdpt.config import load_cycle, load_schedule, load_vehicle, resolve_file
+    from hdpt.config import load_cycle, load_schedule, load_vehicle_and_hash, resolve_file
 
     vpath = resolve_file(vehicle, "vehicle")  # a path, or a stem: hd16t (the project's vehicles/ or shipped)
-    veh = load_vehicle(vpath)
+    veh, vsha = load_vehicle_and_hash(vpath)
     for kind, ref in (("cycle", cycle), ("schedule", schedule)):
         if ref is not None and not str(ref).strip():
             raise UsageError(f"--{kind} is empty: give a {kind} file or a shipped stem, or leave the option out")
     cpath = resolve_file(cycle if cycle is not None else veh.default_cycle, "cycle", vpath)
     spath = resolve_file(schedule if schedule is not None else veh.default_schedule, "schedule", vpath)
-    return RunInputs(veh, load_cycle(cpath), load_schedule(spath), vpath, cpath, spath)
+    return RunInputs(veh, load_cycle(cpath), load_schedule(spath), vpath, cpath, spath, vehicle_sha256=vsha)
 
 
 def compile_inputs(inputs: RunInputs, **options) -> Compiled:

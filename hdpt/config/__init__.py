@@ -96,6 +96,12 @@ def load_vehicle(path: str | Path) -> Vehicle:
     return load_spec(Vehicle, path)
 
 
+def load_vehicle_and_hash(path: str | Path) -> tuple[Vehicle, str]:
+    """The vehicle and the SHA-256 of the bytes it was validated from (read once)."""
+    doc = load_yaml(path)
+    return validate_doc(Vehicle, doc), doc.sha256
+
+
 def load_cycle(path: str | Path) -> Cycle:
     return load_spec(Cycle, path)
 

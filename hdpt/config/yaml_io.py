@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any, Callable
 
@@ -101,10 +102,11 @@ def read_limited(path: Path, what: str = "file", limit: int = MAX_FILE_BYTES) ->
 class LoadedYaml:
     """The parsed document plus a map from key path to line number."""
 
-    def __init__(self, path: Path, data: Any, lines: dict[tuple, int]):
+    def __init__(self, path: Path, data: Any, lines: dict[tuple, int], sha256: str = ""):
         self.path = path
         self.data = data
         self.lines = lines
+        self.sha256 = sha256  # of the bytes parsed
 
     def line_of(self, loc: tuple) -> int | None:
         """Line of the deepest known prefix of ``loc`` (pydantic locations may go deeper)."""
@@ -127,7 +129,8 @@ def load_yaml(path: str | Path) -> LoadedYaml:
     if is_dir:
         raise ConfigError(str(path), [("", None, "is a directory, expected a YAML file")])
     try:
-        text = read_limited(path, "YAML file", MAX_YAML_BYTES).decode("utf-8")
+        raw = read_limited(path, "YAML file", MAX_YAML_BYTES)
+        text = raw.decode("utf-8")
     except ValueError as exc:
         raise ConfigError(str(path), [("", None, str(exc))]) from None
     except UnicodeDecodeError as exc:
@@ -158,7 +161,7 @@ def load_yaml(path: str | Path) -> LoadedYaml:
         if path.suffix.lower() == ".csv":
             hint = f" — this looks like a CSV table: wrap it in a cycle file (schema_version: 1, name: …, csv: {path.name}) next to it, see cycles/*.yaml"
         raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level" + hint)])
-    return LoadedYaml(path, data, lines)
+    return LoadedYaml(path, data, lines, hashlib.sha256(raw).hexdigest())
 
 
 def with_lines(err: ConfigError) -> ConfigError:
