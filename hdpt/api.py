@@ -260,6 +260,11 @@ def prepare(
     """Check the options that shape the kernel's arrays and compile ``inputs`` with them (``rows``: log rows
     at ``log_rate_hz``; without them the kernel logs nothing). See ``run`` for the options."""
     alpha, dt_s, log_rate_hz, dt_long_s = _check_compile_options(alpha_deg, dt_s, log_rate_hz, stepping, dt_long_s)
+    return _compile(inputs, alpha, dt_s, log_rate_hz, strict, stepping, dt_long_s, rows)
+
+
+def _compile(inputs: RunInputs, alpha: float | None, dt_s: float, log_rate_hz: float, strict: bool, stepping: str, dt_long_s: float, rows: bool) -> Prepared:
+    """``prepare`` with its options checked."""
     alpha = alpha if alpha is not None else float(inputs.vehicle.engine_controller.alpha_deg)
     t0 = time.perf_counter()
     compiled = compile_inputs(
@@ -304,7 +309,7 @@ def prepare_files(
 
     with recording_reads() as reads:
         inputs = load_inputs(vehicle, cycle, schedule)
-    prepared = prepare(inputs, alpha_deg=alpha, dt_s=dt_s, log_rate_hz=log_rate_hz, strict=strict, stepping=stepping, dt_long_s=dt_long_s, rows=rows)
+    prepared = _compile(inputs, alpha, dt_s, log_rate_hz, strict, stepping, dt_long_s, rows)
     input_cache.store(name, reads, prepared)
     return prepared
 
